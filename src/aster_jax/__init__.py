@@ -1,0 +1,9 @@
+"""aster-jax: JAX end-to-end training of attitude-aware flight for a quadrotor with a
+cable-suspended payload (a reproduction of the ASTER paper).
+
+Modules: ``dynamics`` (hybrid taut/slack physics), ``so3`` (rotations), ``hdss`` (state
+seeding), ``env`` (brax environment), ``tracks`` (waypoint tracks), ``ppo`` (trainer),
+``cli`` (the ``aster-jax`` command).
+"""
+
+__version__ = "0.1.0"
