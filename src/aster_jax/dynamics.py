@@ -35,12 +35,15 @@ as a unilateral distance constraint ``|x_l - x_q| <= l`` (SPEC §3):
 * re-tautening: when ``|x_l - x_q| >= l`` while separating, an impulse along ``rho`` removes
   (restitution ``e = 0``) or reverses by ``e`` the separating relative velocity; total linear
   momentum is conserved exactly because the impulse acts equally and oppositely.
-* after every substep, positions are projected back onto the sphere (mass-weighted, so the
-  centre of mass does not move) and, while taut, the radial relative velocity is removed
-  with the same momentum-conserving impulse. This keeps the constraint at float precision.
+* integration is RATTLE (velocity Verlet with the unilateral constraint): a drift that would
+  stretch the cable is projected back (SHAKE, mass-weighted so the centre of mass does not
+  move) and a separating radial relative velocity at full length is removed by the same
+  momentum-conserving impulse. The cable is taut in a substep iff this constraint acted, so
+  ``tension = 0`` exactly when slack, and the acceleration-level tension formula above is
+  what the impulses reproduce to O(h^2) (used in the tests as an independent check).
 
-Integration: semi-implicit (symplectic) Euler with ``n_substeps`` substeps per 0.01 s control
-step; attitude as a unit quaternion advanced by the exact exponential of the body rate, so
+Integration: ``n_substeps`` RATTLE substeps per 0.01 s control step (free accelerations held
+over a substep, so ballistic flight is exact; symplectic while taut, so no energy drift); attitude as a unit quaternion advanced by the exact exponential of the body rate, so
 ``R`` is orthonormal to rounding at all times.
 
 Flight stack (modelled, constants chosen here, not given by the paper): collective thrust
@@ -278,49 +281,76 @@ def _radial_impulse(params, v_q, v_l, rho, dv):
 
 
 def _substep(params: DynamicsParams, state: SystemState, thrust: jax.Array, moment: jax.Array) -> SystemState:
-    """Advance one substep of length ``params.dt_sub`` with thrust (N) and body moment (N m)."""
+    """Advance one substep of length ``params.dt_sub`` with thrust (N) and body moment (N m).
+
+    Translation is RATTLE (velocity Verlet with the cable as a unilateral distance
+    constraint): kick, drift, project positions if the drift would stretch the cable (SHAKE,
+    along the old cable direction), kick, then remove a separating radial relative velocity
+    at full length. Symplectic while taut (no energy drift), exact in ballistic flight.
+    """
     h = params.dt_sub
+    m_q, m_l = params.m_q, params.m_l
+    m_tot = m_q + m_l
+    mu = m_q * m_l / m_tot
     g_vec = jnp.array([0.0, 0.0, -1.0]) * params.g
     R = so3.quat_to_rot(state.quat)
     f = R[:, 2] * thrust  # thrust force, world
 
-    # Accelerations without the cable.
-    a_q_free = g_vec + (f - params.drag_q * state.v_q) / params.m_q
-    a_l_free = g_vec - (params.drag_l / params.m_l) * state.v_l
+    # Accelerations without the cable (held over the substep).
+    a_q = g_vec + (f - params.drag_q * state.v_q) / m_q
+    a_l = g_vec - (params.drag_l / m_l) * state.v_l
 
-    # Taut phase: tension that keeps the distance constant (acceleration level).
-    d = state.x_l - state.x_q
-    dist = jnp.sqrt(jnp.sum(d * d) + _EPS * _EPS)
-    rho = d / dist
-    w = state.v_l - state.v_q
-    w_r = jnp.dot(w, rho)
-    w_perp_sq = jnp.maximum(jnp.sum(w * w) - w_r * w_r, 0.0)
-    mu = params.m_q * params.m_l / (params.m_q + params.m_l)
-    tau = mu * (jnp.dot(rho, a_l_free - a_q_free) + w_perp_sq / dist)
-    taut = state.taut & (tau > 0.0)
-    ten = jnp.where(taut, tau, 0.0)
-
-    a_q = a_q_free + (ten / params.m_q) * rho
-    a_l = a_l_free - (ten / params.m_l) * rho
-    v_q = state.v_q + h * a_q
-    v_l = state.v_l + h * a_l
+    # Kick + drift without the cable.
+    v_q = state.v_q + (0.5 * h) * a_q
+    v_l = state.v_l + (0.5 * h) * a_l
     x_q = state.x_q + h * v_q
     x_l = state.x_l + h * v_l
 
-    # Constraint: re-tautening impact, drift removal, position projection.
+    # Position constraint: if the drift stretched the cable, shorten it along the old cable
+    # direction rho0 (SHAKE: solve |u - s rho0| = l for the smaller root s >= 0), moving both
+    # bodies so that the centre of mass is unchanged; the same impulse enters the velocities.
+    # The drift is taken in relative coordinates from the old separation clamped to l, so that
+    # float rounding of the absolute positions (ulp ~5e-7 m at 5 m) is corrected in position
+    # only (by the exact projection below) and never turns into a velocity impulse s / h.
+    d0 = state.x_l - state.x_q
+    n0 = jnp.sqrt(jnp.sum(d0 * d0) + _EPS * _EPS)
+    rho0 = d0 / n0
+    u = d0 * jnp.minimum(1.0, params.l / n0) + h * (v_l - v_q)
+    uu = jnp.sum(u * u)
+    u_norm = jnp.sqrt(uu + _EPS * _EPS)
+    over = uu > params.l * params.l
+    uc = jnp.dot(u, rho0)
+    disc = uc * uc - (uu - params.l * params.l)
+    solvable = disc >= 0.0
+    direction = jnp.where(solvable, rho0, u / u_norm)
+    s = jnp.where(solvable, uc - jnp.sqrt(jnp.maximum(disc, 0.0)), u_norm - params.l)
+    s = jnp.where(over, s, 0.0)
+    x_q = x_q + (m_l / m_tot) * s * direction
+    x_l = x_l - (m_q / m_tot) * s * direction
+    v_q = v_q + (m_l / m_tot) * (s / h) * direction
+    v_l = v_l - (m_q / m_tot) * (s / h) * direction
+
+    # Second kick.
+    v_q = v_q + (0.5 * h) * a_q
+    v_l = v_l + (0.5 * h) * a_l
+
+    # Velocity constraint at full length: remove a separating radial relative velocity.
+    # Re-tautening (slack before this substep) is an impact with restitution e.
     d = x_l - x_q
     dist = jnp.sqrt(jnp.sum(d * d) + _EPS * _EPS)
     rho = d / dist
     w_r = jnp.dot(v_l - v_q, rho)
-    over = dist >= params.l
-    impact = ~taut & over & (w_r > 0.0)
+    impact = over & ~state.taut
     e = jnp.where(impact, params.restitution, 0.0)
-    dv = jnp.where(taut | impact, (1.0 + e) * w_r, 0.0)
+    dv = jnp.where(over & (w_r > 0.0), (1.0 + e) * w_r, 0.0)
     v_q, v_l = _radial_impulse(params, v_q, v_l, rho, dv)
+    # Phase: taut when at full length and not closing in (a straight cable at zero tension, as
+    # in free fall together, counts as taut; after a bouncy impact it is slack).
+    taut = (over | (dist >= params.l - 1e-5)) & (w_r - dv > -1e-3)
+    # Exact length while taut (removes float rounding of the positions).
     x_q, x_l = _project_positions(params, x_q, x_l, rho, dist, taut | over)
-    # After an inelastic impact the cable is taut; after a bouncy one it stays slack
-    # unless the rebound speed is negligible.
-    taut = taut | (impact & (e * w_r < 1e-3))
+    # Mean tension over the substep: the payload's constraint impulse along rho0/rho, / h.
+    ten = mu * (s / h + dv) / h
 
     # Attitude: Euler's equation, then the exact exponential map of the new rate.
     I = params.inertia
