@@ -167,7 +167,7 @@ class SystemState:
     x_l: jax.Array  # (3,) m      payload position, world
     v_l: jax.Array  # (3,) m/s    payload velocity, world
     taut: jax.Array  # ()  bool   cable phase: True = taut, False = slack
-    tension: jax.Array  # () N    cable tension in the last substep (diagnostic)
+    tension: jax.Array  # () N    mean cable tension over the last control step (impulse / dt)
 
 
 # ----------------------------------------------------------------------------- constructors
@@ -192,9 +192,10 @@ def make_state(
 
     Defaults: payload hanging ``l`` below the quadrotor, at rest, upright, zero rates, hover
     thrust. The cable phase is derived: taut when ``|x_l - x_q| >= l`` (within 1e-6 m) and
-    the relative velocity is not along the cable; a payload placed beyond the cable length
-    is projected onto the sphere of radius ``l``. While taut the radial relative velocity is
-    removed (momentum-conserving), so the returned state satisfies the constraint.
+    the bodies are not closing in (a payload thrown toward the quadrotor starts slack); a
+    payload placed beyond the cable length is projected onto the sphere of radius ``l``, and
+    a separating radial relative velocity at full length is removed (momentum-conserving),
+    so the returned state satisfies the constraint.
     """
     f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
     x_q = f32(x_q)
@@ -208,10 +209,11 @@ def make_state(
     d = x_l - x_q
     dist = jnp.sqrt(jnp.sum(d * d) + _EPS * _EPS)
     rho = d / dist
-    taut = dist >= params.l - 1e-6
-    x_q, x_l = _project_positions(params, x_q, x_l, rho, dist, taut)
+    at_length = dist >= params.l - 1e-6
+    x_q, x_l = _project_positions(params, x_q, x_l, rho, dist, at_length)
     w_r = jnp.dot(v_l - v_q, rho)
-    v_q, v_l = _radial_impulse(params, v_q, v_l, rho, jnp.where(taut, w_r, 0.0))
+    taut = at_length & (w_r > -1e-3)
+    v_q, v_l = _radial_impulse(params, v_q, v_l, rho, jnp.where(at_length & (w_r > 0.0), w_r, 0.0))
     return SystemState(
         x_q=x_q, v_q=v_q, quat=quat, omega=omega, thrust=thrust, x_l=x_l, v_l=v_l,
         taut=taut, tension=jnp.zeros((), jnp.float32),
@@ -232,7 +234,8 @@ def rotation(state: SystemState) -> jax.Array:
 
 
 def tension(state: SystemState) -> jax.Array:
-    """Cable tension (N) during the last substep; 0 when slack."""
+    """Mean cable tension (N) over the last control step (constraint impulse / dt, so a
+    re-tautening shows as a spike); 0 when slack throughout."""
     return state.tension
 
 
@@ -371,10 +374,11 @@ def step_force(params: DynamicsParams, state: SystemState, thrust, moment) -> Sy
     moment = jnp.asarray(moment, jnp.float32)
 
     def body(s, _):
-        return _substep(params, s, thrust, moment), None
+        s = _substep(params, s, thrust, moment)
+        return s, s.tension
 
-    state, _ = jax.lax.scan(body, state, None, length=params.n_substeps)
-    return state
+    state, ten = jax.lax.scan(body, state, None, length=params.n_substeps)
+    return state.replace(tension=jnp.mean(ten))
 
 
 def action_to_command(params: DynamicsParams, action: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -407,7 +411,8 @@ def step(params: DynamicsParams, state: SystemState, action: jax.Array) -> Syste
     def body(s, _):
         thrust = s.thrust + alpha * (thrust_cmd - s.thrust)
         moment = rate_loop_moment(params, s.omega, omega_cmd)
-        return _substep(params, s, thrust, moment), None
+        s = _substep(params, s, thrust, moment)
+        return s, s.tension
 
-    state, _ = jax.lax.scan(body, state, None, length=params.n_substeps)
-    return state
+    state, ten = jax.lax.scan(body, state, None, length=params.n_substeps)
+    return state.replace(tension=jnp.mean(ten))
