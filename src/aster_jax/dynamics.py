@@ -333,7 +333,15 @@ def _substep(params: DynamicsParams, state: SystemState, thrust: jax.Array, mome
     v_q = v_q + (m_l / m_tot) * (s / h) * direction
     v_l = v_l - (m_q / m_tot) * (s / h) * direction
 
-    # Second kick.
+    # Attitude (second order): midpoint rule for Euler's equation, then the exact exponential
+    # map of the mean rate over the substep.
+    I = params.inertia
+    omega_dot = lambda w: (moment - jnp.cross(w, I * w)) / I  # noqa: E731
+    omega = state.omega + h * omega_dot(state.omega + (0.5 * h) * omega_dot(state.omega))
+    quat = so3.quat_normalize(so3.quat_mul(state.quat, so3.quat_exp((0.5 * h) * (state.omega + omega))))
+
+    # Second kick, with the thrust along the end-of-substep body z (second order in h).
+    a_q = a_q + (so3.quat_to_rot(quat)[:, 2] - R[:, 2]) * (thrust / m_q)
     v_q = v_q + (0.5 * h) * a_q
     v_l = v_l + (0.5 * h) * a_l
 
@@ -354,12 +362,6 @@ def _substep(params: DynamicsParams, state: SystemState, thrust: jax.Array, mome
     x_q, x_l = _project_positions(params, x_q, x_l, rho, dist, taut | over)
     # Mean tension over the substep: the payload's constraint impulse along rho0/rho, / h.
     ten = mu * (s / h + dv) / h
-
-    # Attitude: Euler's equation, then the exact exponential map of the new rate.
-    I = params.inertia
-    omega_dot = (moment - jnp.cross(state.omega, I * state.omega)) / I
-    omega = state.omega + h * omega_dot
-    quat = so3.quat_normalize(so3.quat_mul(state.quat, so3.quat_exp(omega * h)))
 
     return SystemState(
         x_q=x_q, v_q=v_q, quat=quat, omega=omega, thrust=thrust, x_l=x_l, v_l=v_l,

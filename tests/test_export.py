@@ -1,0 +1,314 @@
+"""Deployment export: torch / TorchScript parity with the JAX policy, the sidecar, the errors,
+and the C++ (LibTorch) check. Parity is asserted to 1e-5 on 10,000 observations."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from argparse import Namespace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+from aster_jax import export, train
+from aster_jax.dynamics import DynamicsParams
+from aster_jax.networks import NetworkConfig, make_networks
+
+ROOT = Path(__file__).resolve().parents[1]
+TOL = 1e-5
+pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit:DeprecationWarning")
+
+
+@pytest.fixture(scope="module")
+def demo():
+    """(network, params, jitted deterministic action) of a widened random policy."""
+    net, params = export.demo_policy(seed=3)
+    act = jax.jit(make_networks(net).deterministic_action)
+    return net, params, lambda obs: np.asarray(act(params, jnp.asarray(obs, jnp.float32)))
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, demo):
+    """A demo policy saved like a finished run (RUN/policy) and exported with the CLI pieces."""
+    run = tmp_path_factory.mktemp("run")
+    train.save_policy(run / "policy", demo[0], demo[1])
+    out = tmp_path_factory.mktemp("export")
+    parser = __import__("argparse").ArgumentParser()
+    export.add_export_arguments(parser)
+    assert export.run_export(parser.parse_args([str(run), "--out", str(out)])) == 0
+    return run, out
+
+
+@pytest.fixture(scope="module")
+def rollout(demo):
+    """5,000 observations of AsterEnv rollouts (50 envs x 100 steps, the demo policy plus
+    noise, auto-resets from fresh HDSS/hover seeds) and the last step's state."""
+    from aster_jax.env import AsterEnv
+
+    net, params, _ = demo
+    nets, env = make_networks(net), AsterEnv()
+
+    def run(params, key):  # params as an argument: the compiled program is cached across runs
+        key_reset, key_noise = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(key_reset, 50))
+
+        def body(state, key_step):
+            a = nets.deterministic_action(params, state.obs)
+            a = jnp.clip(a + 0.3 * jax.random.normal(key_step, a.shape), -1.0, 1.0)
+            return jax.vmap(env.step)(state, a), state.obs
+
+        last, obs = jax.lax.scan(body, state, jax.random.split(key_noise, 100))
+        return obs.reshape(-1, obs.shape[-1]), last
+
+    obs, last = jax.jit(run)(params, jax.random.PRNGKey(7))
+    return np.asarray(obs), jax.device_get(last)
+
+
+def _torch(module, inputs):
+    with torch.no_grad():
+        return module(torch.from_numpy(np.asarray(inputs, np.float32))).numpy()
+
+
+# ----------------------------------------------------------------------------- parity
+def test_torch_and_torchscript_match_jax_to_1e5_on_10000_sampled_observations(demo, tmp_path):
+    net, params, jax_act = demo
+    obs = export.sample_observations(10_000, seed=11)
+    expected = jax_act(obs)
+    assert expected.std() > 0.3 and np.mean(np.abs(expected) > 0.99) > 0.01  # a non-trivial policy
+    module = export.torch_policy(net, params, obs_scale=np.ones(37, np.float32))  # env-scaled input
+    np.testing.assert_allclose(_torch(module, obs), expected, rtol=0, atol=TOL)
+    scripted = torch.jit.script(module)
+    scripted.save(str(tmp_path / "p.ts"))
+    np.testing.assert_allclose(_torch(torch.jit.load(str(tmp_path / "p.ts")), obs), expected, rtol=0, atol=TOL)
+    # One observation at a time (the control loop) gives the same actions.
+    single = np.stack([_torch(scripted, o) for o in obs[:200]])
+    np.testing.assert_allclose(single, expected[:200], rtol=0, atol=TOL)
+
+
+def test_physical_input_folds_k_scaling_into_the_module(demo):
+    net, params, jax_act = demo
+    obs = export.sample_observations(2000, seed=5)
+    k = export.observation_scale("physical")
+    np.testing.assert_array_equal(k[:9], [4, 4, 3, 4, 4, 3, 5, 5, 5])
+    np.testing.assert_array_equal(k[18:24], [0.5, 0.5, 0.5, 5, 5, 5])
+    np.testing.assert_array_equal(np.r_[k[9:18], k[24:]], np.ones(22))
+    from aster_jax.env import EnvConfig
+
+    cfg = EnvConfig()
+    assert (export.K_Q, export.K_V, export.K_L) == (cfg.k_q, cfg.k_v, cfg.k_l)  # defaults in sync with env.py
+    consts = export.task_constants(None)
+    assert consts["T_max"] == pytest.approx(float(cfg.dynamics_params().T_max)) and consts["rate_hz"] == 100.0
+    module = export.torch_policy(net, params)  # default: physical units (m, m/s)
+    np.testing.assert_allclose(_torch(module, obs * k), jax_act(obs), rtol=0, atol=TOL)
+
+
+@pytest.mark.slow
+def test_parity_on_10000_observations_half_from_env_rollouts(demo, rollout, exported):
+    """~35 s with a warm compilation cache (the env's rollout compiles; ~2.5 min cold)."""
+    _, _, jax_act = demo
+    env_obs = np.concatenate([rollout[0], export.sample_observations(5000, seed=2)])
+    assert env_obs.shape == (10_000, 37) and np.isfinite(env_obs).all()
+    expected = jax_act(env_obs)
+    inputs = env_obs * export.observation_scale("physical")
+    err_pt = np.abs(_torch(export.load_exported(exported[1]), inputs) - expected).max()
+    err_ts = np.abs(_torch(export.load_exported(exported[1], scripted=True), inputs) - expected).max()
+    assert err_pt <= TOL and err_ts <= TOL, (err_pt, err_ts)
+
+
+@pytest.mark.slow
+def test_sidecar_layout_reproduces_the_env_observation(exported, rollout):
+    """Rebuild the env's observation from its physical state with the sidecar's layout (indices,
+    row-major vec, scaling) and compare with what the env emitted."""
+    from aster_jax import so3
+
+    side = json.loads((exported[1] / "policy.json").read_text())
+    last = rollout[1]
+    ps = last.pipeline_state
+    quat = np.asarray(ps.sys.quat)
+    R = np.asarray(jax.vmap(so3.quat_to_rot)(jnp.asarray(quat)))
+    x_q, v_q, x_l, v_l = (np.asarray(getattr(ps.sys, f)) for f in ("x_q", "v_q", "x_l", "v_l"))
+    R_T = np.asarray(ps.wp_rot[:, 0])
+    physical = {
+        "dx_q1": ps.wp_pos[:, 0] - x_q, "dx_q2": ps.wp_pos[:, 1] - x_q, "v_q": v_q,
+        "R_B^T": np.einsum("nji,njk->nik", R_T, R).reshape(-1, 9),  # row-major: C order
+        "x_l^B": np.einsum("nji,nj->ni", R, x_l - x_q), "v_l": v_l,
+        "R_T^W": R_T.reshape(-1, 9), "a_prev": np.asarray(ps.prev_action)}
+    built = np.zeros((x_q.shape[0], 37))
+    for block in side["observation"]["layout"]:
+        lo, hi = block["index"]
+        built[:, lo:hi] = physical[block["name"]]
+    env_obs = np.asarray(last.obs)
+    np.testing.assert_allclose(built / side["observation"]["env_to_input"], env_obs, rtol=1e-5, atol=1e-5)
+    # Column-major would not match: the rotation blocks are not symmetric.
+    assert np.abs(np.einsum("nij->nji", R_T).reshape(-1, 9) - env_obs[:, 24:33]).max() > 0.1
+
+
+# ----------------------------------------------------------------------------- files and sidecar
+def test_export_writes_state_dict_torchscript_sidecar_and_check_files(exported, demo):
+    run, out = exported
+    side = json.loads((out / "policy.json").read_text())
+    for name in ("policy.pt", "policy.ts", "policy.json", "check_observations.f32", "check_actions.f32"):
+        assert (out / name).is_file(), name
+    layout = side["observation"]["layout"]
+    assert [b["name"] for b in layout] == ["dx_q1", "dx_q2", "v_q", "R_B^T", "x_l^B", "v_l", "R_T^W", "a_prev"]
+    assert [b["index"] for b in layout] == [[0, 3], [3, 6], [6, 9], [9, 18], [18, 21], [21, 24], [24, 33], [33, 37]]
+    assert side["observation"]["scaling"]["k_q_m"] == [4.0, 4.0, 3.0]
+    assert side["action"]["T_max_N"] == pytest.approx(3.5 * 9.81 * 0.35, rel=1e-6)
+    assert side["action"]["omega_max_rad_s"] == [10.0, 10.0, 3.0]
+    assert side["control"]["rate_hz"] == 100.0
+    assert side["exporter"]["torch"] == torch.__version__
+    # sha256 of the source folder, reproducible with the documented shell pipeline.
+    policy_dir = run / "policy"
+    shell = subprocess.run("find . -type f -printf '%P\\n' | LC_ALL=C sort | xargs sha256sum | sha256sum",
+                           shell=True, cwd=policy_dir, capture_output=True, text=True, check=True)
+    assert side["source"]["sha256"] == shell.stdout.split()[0] == export.tree_sha256(policy_dir)
+    # The check files hold the JAX actions of the recorded inputs.
+    n = side["parity"]["samples"]
+    inputs = np.fromfile(out / "check_observations.f32", "<f4").reshape(n, 37)
+    actions = np.fromfile(out / "check_actions.f32", "<f4").reshape(n, 4)
+    np.testing.assert_allclose(demo[2](inputs / export.observation_scale()), actions, rtol=0, atol=TOL)
+    assert max(side["parity"]["max_abs_err"].values()) <= TOL
+    # The state_dict keys map flax's named layers; the TorchScript file carries the sidecar.
+    sd = torch.load(out / "policy.pt", weights_only=True)
+    assert sorted(sd) == sorted(["hidden.0.weight", "hidden.0.bias", "hidden.1.weight", "hidden.1.bias",
+                                 "out.weight", "out.bias", "obs_offset", "obs_scale", "t_max", "omega_max"])
+    np.testing.assert_array_equal(sd["hidden.0.weight"].numpy(),
+                                  np.asarray(demo[1].policy["params"]["hidden_0"]["kernel"]).T)
+    extra = {"aster_policy.json": ""}
+    torch.jit.load(str(out / "policy.ts"), _extra_files=extra)
+    assert json.loads(extra["aster_policy.json"])["observation"]["layout"] == layout
+
+
+def test_export_of_an_orbax_checkpoint_records_its_versions_and_iteration(tmp_path, demo):
+    """RUN/checkpoints/N (orbax items ``policy`` and ``meta``, as train.py writes them)."""
+    import orbax.checkpoint as ocp
+
+    net, params, _ = demo
+    meta = {"iteration": 12, "env_steps": 12 * 512, "network": train.config_to_dict(net),
+            "config": {"task": "aster", "env": {"k_q": [4, 4, 3], "dynamics": {"m_q": 0.315}}},
+            "versions": {"format": 1, "aster_jax": "0.1.0", "jax": jax.__version__}}
+    with ocp.CheckpointManager(tmp_path / "run" / "checkpoints", item_names=("policy", "meta"),
+                               options=ocp.CheckpointManagerOptions(create=True,
+                                                                    enable_async_checkpointing=False)) as m:
+        m.save(12, args=ocp.args.Composite(policy=ocp.args.StandardSave(params), meta=ocp.args.JsonSave(meta)))
+        m.wait_until_finished()
+    result = export.export_policy(tmp_path / "run", tmp_path / "out", check_samples=500)
+    src = result.sidecar["source"]
+    assert src["kind"] == "checkpoint" and src["iteration"] == 12 and src["env_steps"] == 6144
+    assert src["versions"] == meta["versions"]
+    assert src["path"].endswith("checkpoints/12")
+    assert "run's config" in result.sidecar["action"]["constants_from"]
+    assert max(result.max_abs_err.values()) <= TOL
+
+
+def test_command_maps_actions_to_thrust_in_newtons_and_body_rates(exported):
+    module = export.load_exported(exported[1], scripted=True)
+    t_max = float(DynamicsParams.nominal().T_max)
+    a = torch.tensor([[-1.0, 0.0, 0.0, 0.0], [1.0, 1.0, -1.0, 0.5], [0.0, 2.0, -3.0, 0.0]])
+    expected = np.array([[0.0, 0, 0, 0], [t_max, 10.0, -10.0, 1.5], [t_max / 2, 10.0, -10.0, 0.0]])
+    np.testing.assert_allclose(module.command(a).numpy(), expected, rtol=1e-6, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- errors
+def test_forward_refuses_an_observation_of_the_wrong_size(exported):
+    eager = export.load_exported(exported[1])
+    scripted = export.load_exported(exported[1], scripted=True)
+    for bad in (torch.zeros(36), torch.zeros(5, 38), torch.zeros(())):
+        with pytest.raises(ValueError, match="observation must have 37 values"):
+            eager(bad)
+        with pytest.raises(torch.jit.Error, match="observation must have 37 values"):
+            scripted(bad)
+    assert scripted(torch.zeros(37)).shape == (4,) and scripted(torch.zeros(3, 37)).shape == (3, 4)
+
+
+def _cli(args, capsys):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    export.add_export_arguments(parser)
+    rc = export.run_export(parser.parse_args([str(a) for a in args]))
+    err = capsys.readouterr().err
+    return rc, err
+
+
+def test_export_refuses_what_is_not_a_policy_checkpoint_in_one_line(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "file.txt").write_text("hello")
+    for target in (tmp_path / "missing", tmp_path / "empty", tmp_path / "file.txt"):
+        with pytest.raises(export.NotAPolicyError):
+            export.load_checkpoint(target)
+        rc, err = _cli([target, "--out", tmp_path / "out"], capsys)
+        assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1 and "Traceback" not in err
+    small = NetworkConfig(observation_size=4, action_size=2, hidden_sizes=(8,))
+    train.save_policy(tmp_path / "pm" / "policy", small, make_networks(small).init(jax.random.PRNGKey(0)))
+    rc, err = _cli([tmp_path / "pm", "--out", tmp_path / "out"], capsys)
+    assert rc == 2 and "not the ASTER flight policy" in err and err.count("\n") == 1
+
+
+def test_export_refuses_a_checkpoint_of_an_incompatible_version(tmp_path, demo, capsys):
+    net, params, _ = demo
+    newer = tmp_path / "newer" / "policy"
+    train.save_policy(newer, net, params)
+    (newer / "versions.json").write_text(json.dumps({"format": 99, "aster_jax": "9.0.0"}))
+    with pytest.raises(export.IncompatibleCheckpointError, match="format 99"):
+        export.load_checkpoint(newer)
+    rc, err = _cli([newer, "--out", tmp_path / "out"], capsys)
+    assert rc == 2 and "format 99" in err and "9.0.0" in err and err.count("\n") == 1
+    # A network description with a field this version does not know (written by another version).
+    future = tmp_path / "future" / "policy"
+    train.save_policy(future, net, params)
+    data = json.loads((future / "network.json").read_text())
+    (future / "network.json").write_text(json.dumps(data | {"layer_norm": True}))
+    with pytest.raises(export.IncompatibleCheckpointError, match="layer_norm"):
+        export.load_checkpoint(future)
+    rc, err = _cli([future, "--out", tmp_path / "out"], capsys)
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_onnx_option_needs_the_onnx_package_and_says_so(exported, tmp_path, capsys):
+    import importlib.util
+
+    assert importlib.util.find_spec("onnx") is None  # not part of the default or dev install
+    rc, err = _cli([exported[0], "--out", tmp_path / "o", "--onnx"], capsys)
+    assert rc == 2 and "needs the 'onnx' package" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_package_imports_without_torch_and_export_says_what_to_install():
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "import aster_jax, aster_jax.export as e\n"
+            "try:\n    e.TorchPolicy\nexcept e.MissingDependencyError as x:\n    print('MSG', x)\n"
+            "from argparse import Namespace\n"
+            "rc = e.run_export(Namespace(policy='.', out='/nonexistent/x', onnx=False, check_samples=10,"
+            " input_units='physical'))\n"
+            "print('RC', rc)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert out.returncode == 0, out.stderr
+    assert "MSG export needs torch: pip install 'aster-jax[export]'" in out.stdout
+    assert "RC 2" in out.stdout and out.stderr.strip().splitlines()[-1].startswith("error: export needs torch")
+
+
+# ----------------------------------------------------------------------------- C++ (LibTorch)
+@pytest.mark.slow
+def test_cpp_libtorch_check_builds_and_matches_jax(exported, tmp_path):
+    """Builds deploy/ against the torch wheel's libtorch and runs it: ~35 s compile plus a few
+    seconds on this 2-core machine (fresh build directory)."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([str(ROOT / "deploy" / "build_and_check.sh"), str(exported[1])],
+                          env={**os.environ, "PYTHON": sys.executable, "BUILD_DIR": str(tmp_path / "build"),
+                               "BENCH": "500"}, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-2000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["ok"] and report["samples"] == 2000
+    assert report["max_abs_err_single"] <= TOL and report["max_abs_err_batch"] <= TOL
+    assert report["wrong_size_refused"] and "observation must have 37 values" in report["refusal"]
+    t_max = float(DynamicsParams.nominal().T_max)
+    np.testing.assert_allclose(report["command_at_zero_action"], [t_max / 2, 0, 0, 0], rtol=1e-6)
+    assert report["latency_us"]["median"] < 10_000  # inside the 10 ms control period
+    print(f"C++ build and check: {time.perf_counter() - t0:.1f} s")
