@@ -1,0 +1,631 @@
+"""Hybrid-dynamics-informed state seeding (HDSS) and the composite reset distribution.
+
+Owns the analytic back-propagation of a goal state at a waypoint (paper II-C, SPEC §6), the
+hover reset (paper II-D) and their mixture. Pure JAX on ONE system (callers vmap); every draw
+runs inside jit, with no Python branching on traced values. It must not know about rewards,
+observations or policies, and the seeding never steps the simulator (only ``replay`` does,
+for tests and notebooks). ``cfg.dt`` must equal ``params.dt`` (both 0.01 s).
+
+Public API
+----------
+``HDSSConfig``   frozen dataclass of sampling ranges (K = 60, dt = 0.01, 90 % HDSS mix)
+``SeedResult``   ``state: SystemState``, ``action: (4,)`` normalised action implied at the seed
+                 (the env's "previous action"), ``feasible: bool``, ``is_hdss: bool``
+``seed_state(key, params, wp_pos, wp_rot, cfg, workspace_lo=None, workspace_hi=None)``
+                 an HDSS seed before a goal state at the waypoint; ``cfg.n_candidates`` draws
+                 (vmap), the first feasible one is kept
+``hover_seed(key, params, workspace_lo, workspace_hi)``  upright, at rest, payload below
+``composite_seed(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi)``
+                 HDSS with probability ``cfg.hdss_fraction`` (0.0 = the paper's "w/o HDSS"
+                 baseline), else hover; an HDSS draw without a feasible candidate falls back
+                 to hover (``is_hdss`` False)
+``seed_trajectory(key, params, wp_pos, wp_rot, cfg, workspace_lo=None, workspace_hi=None)``
+                 the ``Trajectory`` that ``seed_state`` (same key) seeds from: K+1 states,
+                 K implied commands, index ``start`` the seed, index K the goal
+``candidate_trajectory(...)``  one draw without rejection (feasible-fraction measurements)
+``replay(params, traj, mode)``, ``traversal_check(...)``, ``attitude_error(R_B, R_T)``
+                 open-loop replay of the implied commands in ``dynamics`` and its scoring
+
+Method (time index t = 0..K, goal at t = K)
+-------------------------------------------
+Goal (SPEC §6): quadrotor at the waypoint; velocity of random speed in a cone about ``+x_T``;
+thrust ``f`` with its axis uniform in a cone of ``tilt_max_deg`` (< eps_theta) about ``z_T``
+and a random magnitude; cable direction ``rho`` in a cone about ``-z_B`` (payload below the
+rotor plane) with a random swing rate ``rho_dot``. The taut dynamics (SPEC §3) then fix the
+tension and both accelerations; random tension rates fix the payload jerk and snap. So the
+payload's ``xi_l = [x, v, a, j]`` and snap are consistent with the sampled thrust (the flat
+map below returns it). For an inverted gate this makes the system accelerate downward faster
+than g, as the paper requires.
+
+One step back, t -> t-1:
+
+* taut: ``xi_l`` by the paper's A, B with a random snap (``B`` here is the exact constant-snap
+  Taylor step; the paper's B is its negative, i.e. its snap has the other sign, immaterial
+  for a symmetric random snap). The snap is a first-order random process
+  (``s <- s + (s_target - s) dt / snap_tau``, one random target per draw): independent
+  per-step snaps make the thrust axis jitter at 100 Hz, far beyond omega_max. The snap of a
+  step is the mean of its end values, so the quadrotor acceleration at a step boundary is the
+  mean of its one-sided limits.
+  CHANGED from the paper: the quadrotor is NOT propagated with D, F. Its F term
+  ``a_l + l s / |a_l - g|`` drops the terms of ``rho''`` in the jerk and the norm, so the
+  integrated ``x_q`` leaves the sphere ``|x_l - x_q| = l`` (median 0.19 m over 60 steps
+  along the same payload trajectories, see tests). The constraint is kept exact instead (the payload is a flat output): with the
+  cable force ``N = -(m_l (a_l - g) + drag_l v_l)``, ``rho = N / |N|``, ``x_q = x_l - l rho``,
+  ``v_q = v_l - l rho'``, ``a_q = a_l - l rho''``, derivatives in closed form from j and s.
+* slack: payload ballistic (paper's slack A, C); quadrotor ``[x, v, a]`` by the paper's D, E
+  with a random jerk (the same kind of random process, ``jerk_tau``).
+* thrust: taut ``f = m_q (a_q - g) + m_l (a_l - g) + drag_q v_q + drag_l v_l``, slack
+  ``f = m_q (a_q - g) + drag_q v_q`` (SPEC §6 plus the dynamics' linear drag).
+
+Phase transitions (back in time): start taut. Taut -> slack when the cable acceleration
+``|N| / m_l`` falls below ``slack_accel`` (the paper: "a_l - g vanishes"; exactly zero never
+happens with a continuous snap). Forward in time that instant is a re-tautening, an inelastic
+impact in the dynamics (SPEC §3). CHANGED: we invert the impact, drawing the separating
+radial speed before it in ``impact_speed`` and applying the opposite momentum-conserving
+impulse; the quadrotor acceleration before it keeps the thrust continuous. (Without this the
+slack arc would start tangent to the sphere and leave it at once going back.)
+Slack -> taut (back in time) when the distance reaches l. CHANGED: the paper continues taut,
+but a taut history before a slack arc needs zero radial relative speed at that instant, while
+a backward slack arc reaches ``|d| = l`` with a non-zero (closing) radial speed almost surely;
+continuing taut would need a cable that pushes. So the back-propagation stops there and the
+seed is the last slack state (cable shorter than l, closing): ``start`` > 0, the seed lies
+``K - start`` steps before the goal. Likewise, given a workspace, the back-propagation stops
+where the history would come from outside it. Draws with fewer than ``min_steps`` steps left
+are rejected.
+
+Orientation: ``z_B = f / |f|``; the goal attitude is ``rot_from_z_and_heading(z_B, x_T)``
+(target yaw). CHANGED: going back, each attitude is the next one turned by the minimal
+rotation taking its thrust axis to the new one (zero body yaw rate), instead of re-aligning
+the yaw with T at every step: projecting ``x_T`` is singular when the thrust axis passes
+through ``x_T`` (a pitch-over into an inverted gate) and the yaw-rate limit is only 3 rad/s.
+Body rates are the exact rates of the seeded attitude sequence,
+``omega_bar_t = log(R_t^T R_{t+1}) / dt`` (mean over step t); the state's rate is the mean of
+its neighbouring steps (extrapolated at the seed). Thrust is ``|f|``.
+
+Feasibility, by rejection without leaving jit: goal tension > 0; thrust in [0, T_max] and
+``|omega_bar| <= omega_max`` at every step; no stretched cable; at least ``min_steps`` steps;
+goal inside the workspace. The least infeasible candidate is returned when none passes
+(``feasible = False``).
+
+Implied commands (replay, and the seed's "previous action"): the flight stack has a
+first-order motor lag and rate loop (``dynamics.step``), so the commands lead the references,
+``T_cmd = mean(T over the step) + tau_thrust dT/dt``, ``omega_cmd = omega_bar +
+tau_rate d omega/dt`` (``lead = False``: plain references); for ``step_force`` the implied
+thrust and moment ``I d omega/dt + omega x I omega``.
+
+Measured (tests and notebook; CPU, float32, nominal vehicle, gates at 0.5-3 m): per-candidate
+feasible fraction ~0.68 (upright) / ~0.78 (inverted, workspace-truncated); seeds with 8
+candidates feasible > 99.9 %; taut constraint error < 3e-7 m; open-loop replay through the
+rate loop reaches the waypoint within ~5 mm (median) and traverses the gate in > 99.9 %.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from aster_jax import dynamics, so3
+from aster_jax.dynamics import DynamicsParams, SystemState
+
+_EPS = 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class HDSSConfig:
+    """Sampling ranges of the seeding (chosen here; the paper gives only K and dt)."""
+
+    K: int = 60  # back-propagation steps (paper Table I)
+    dt: float = 0.01  # s, step (paper)
+    hdss_fraction: float = 0.9  # share of HDSS seeds in composite resets (paper: 90 %)
+    n_candidates: int = 8  # candidates drawn per seed (vmap); the first feasible one is kept
+    speed: tuple = (1.0, 4.0)  # m/s, goal speed
+    approach_cone_deg: float = 30.0  # deg, goal velocity direction within this cone about +x_T
+    tilt_max_deg: float = 20.0  # deg, goal thrust axis within this cone about z_T (< eps_theta)
+    thrust: tuple = (0.2, 2.5)  # goal thrust / ((m_q + m_l) g)
+    cable_cone_deg: float = 30.0  # deg, goal cable direction within this cone about -z_B
+    swing_rate_max: float = 2.0  # rad/s, goal |rho_dot|
+    tension_rate: float = 2.0  # 1/s, goal d|N|/dt / |N| in [-x, x]
+    tension_accel: float = 10.0  # 1/s^2, goal d2|N|/dt2 / |N| in [-x, x]
+    snap_max: float = 40.0  # m/s^4, per-axis half-width of the random snap target
+    snap_tau: float = 0.1  # s, time constant of the snap random process
+    jerk_max: float = 20.0  # m/s^3, per-axis half-width of the random quadrotor jerk (slack)
+    jerk_tau: float = 0.1  # s, time constant of the jerk random process
+    slack_accel: float = 3.0  # m/s^2, taut -> slack (back in time) below this |N| / m_l
+    impact_speed: tuple = (0.2, 1.0)  # m/s, separating speed before a re-tautening impact
+    eps_theta_deg: float = 25.0  # deg, attitude tolerance at the gate (paper Table I)
+    min_steps: int = 20  # a truncated seed must lie at least this many steps before the goal
+    lead: bool = True  # lead-compensate the implied commands for motor lag and rate loop
+
+    def __post_init__(self):
+        if not 0.0 <= self.hdss_fraction <= 1.0:
+            raise ValueError(f"hdss_fraction must be in [0, 1], got {self.hdss_fraction}")
+        if self.K < 3 or self.n_candidates < 1:
+            raise ValueError("K must be >= 3 and n_candidates >= 1")
+        if not 2 <= self.min_steps <= self.K:
+            raise ValueError(f"min_steps must be in [2, K], got {self.min_steps}")
+        if not 0.0 < self.tilt_max_deg < self.eps_theta_deg:
+            raise ValueError("tilt_max_deg must be in (0, eps_theta_deg)")
+
+
+@struct.dataclass
+class SeedResult:
+    """One reset draw."""
+
+    state: SystemState  # the seeded system state
+    action: jax.Array  # (4,) normalised action implied at the seed, in [-1, 1]
+    feasible: jax.Array  # () bool, the seed passed every feasibility check
+    is_hdss: jax.Array  # () bool, True for an HDSS seed, False for a hover seed
+
+
+@struct.dataclass
+class Trajectory:
+    """A seeded trajectory, chronological: index 0 is the seed, index K the goal."""
+
+    x_q: jax.Array  # (K+1, 3) m
+    v_q: jax.Array  # (K+1, 3) m/s
+    a_q: jax.Array  # (K+1, 3) m/s^2
+    x_l: jax.Array  # (K+1, 3) m
+    v_l: jax.Array  # (K+1, 3) m/s
+    a_l: jax.Array  # (K+1, 3) m/s^2
+    j_l: jax.Array  # (K+1, 3) m/s^3
+    rot: jax.Array  # (K+1, 3, 3) R_B^W
+    thrust: jax.Array  # (K+1,) N, |f|
+    tension: jax.Array  # (K+1,) N, 0 when slack
+    taut: jax.Array  # (K+1,) bool
+    omega: jax.Array  # (K+1, 3) rad/s, body, instantaneous (mean of neighbouring steps)
+    omega_bar: jax.Array  # (K, 3) rad/s, body, mean rate over step t -> t+1
+    thrust_cmd: jax.Array  # (K,) N, implied (lead-compensated) thrust command of step t
+    omega_cmd: jax.Array  # (K, 3) rad/s, implied rate command of step t
+    moment: jax.Array  # (K, 3) N m, implied body moment of step t (for step_force replay)
+    feasible: jax.Array  # () bool
+    violation: jax.Array  # () >= 0, 0 iff feasible (for choosing the least bad candidate)
+    stretched: jax.Array  # () bool, a slack arc would need a stretched cable
+    goal_tension_ok: jax.Array  # () bool
+    start: jax.Array  # () int, index of the seed: 0, or > 0 when a slack arc was truncated
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _g_vec(params):
+    return jnp.array([0.0, 0.0, -1.0]) * params.g
+
+
+def _normalize(v):
+    return v / jnp.sqrt(jnp.sum(v * v) + _EPS * _EPS)
+
+
+def _cone(key, axis_frame, half_angle):
+    """Unit vector uniform in a cone of ``half_angle`` about column 2 of ``axis_frame``."""
+    k_c, k_a = jax.random.split(key)
+    cos_t = jax.random.uniform(k_c, minval=jnp.cos(half_angle), maxval=1.0)
+    sin_t = jnp.sqrt(jnp.maximum(1.0 - cos_t**2, 0.0))
+    phi = jax.random.uniform(k_a, minval=0.0, maxval=2.0 * jnp.pi)
+    return axis_frame @ jnp.array([sin_t * jnp.cos(phi), sin_t * jnp.sin(phi), cos_t])
+
+
+def _min_rotation(a, b):
+    """Rotation vector (3,) of the minimal rotation taking unit vector ``a`` to ``b``."""
+    c = jnp.cross(a, b)
+    s = jnp.sqrt(jnp.sum(c * c) + 1e-20)
+    angle = jnp.arctan2(s, jnp.dot(a, b))
+    return c * (angle / s)
+
+
+def _exp_so3(phi):
+    return so3.quat_to_rot(so3.quat_exp(phi))
+
+
+def _log_so3(R):
+    """Rotation vector of R (NaN-safe; accurate for the small per-step rotations here)."""
+    angle = so3.rotation_angle(R)
+    w = jnp.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = jnp.sin(angle)
+    k = jnp.where(angle < 1e-4, 0.5 + angle**2 / 12.0, angle / (2.0 * jnp.maximum(s, 1e-6)))
+    return k * w
+
+
+def _cable_force(params, v_l, a_l):
+    """Cable force on the quadrotor ``N = tau rho`` implied by the payload motion."""
+    return -(params.m_l * (a_l - _g_vec(params)) + params.drag_l * v_l)
+
+
+def _flat_taut(params, x_l, v_l, a_l, j_l, s_l):
+    """Exact quadrotor state of a taut cable from the payload's derivatives.
+
+    ``x_q = x_l - l rho`` with ``rho = N / |N|``, ``N = -(m_l (a_l - g) + drag_l v_l)`` the
+    cable force on the quadrotor; ``rho'`` and ``rho''`` in closed form from ``N'``, ``N''``
+    (the tests check them against forward-mode autodiff). Returns ``x_q, v_q, a_q, |N|``.
+    """
+    N = _cable_force(params, v_l, a_l)
+    N1 = -(params.m_l * j_l + params.drag_l * a_l)
+    N2 = -(params.m_l * s_l + params.drag_l * j_l)
+    n = jnp.sqrt(jnp.sum(N * N) + _EPS * _EPS)
+    rho = N / n
+    n1 = jnp.dot(rho, N1)
+    rho1 = (N1 - rho * n1) / n
+    n2 = jnp.dot(rho1, N1) + jnp.dot(rho, N2)
+    rho2 = (N2 - rho * n2 - 2.0 * rho1 * n1) / n
+    l = params.l
+    return x_l - l * rho, v_l - l * rho1, a_l - l * rho2, n
+
+
+def _thrust_force(params, taut, v_q, a_q, v_l, a_l):
+    g = _g_vec(params)
+    f_slack = params.m_q * (a_q - g) + params.drag_q * v_q
+    f_taut = f_slack + params.m_l * (a_l - g) + params.drag_l * v_l
+    return jnp.where(taut, f_taut, f_slack)
+
+
+def _taylor_back(x, v, a, j, s, dt):
+    """Paper's A(dt) xi + B(dt) s for [x, v, a, j] with constant snap s over [t-dt, t].
+
+    (Exact Taylor step back in time; the paper's B is the negative of this one, i.e. its
+    snap has the opposite sign, which is immaterial for a symmetric random snap.)
+    """
+    x1 = x - v * dt + a * dt**2 / 2 - j * dt**3 / 6 + s * dt**4 / 24
+    v1 = v - a * dt + j * dt**2 / 2 - s * dt**3 / 6
+    a1 = a - j * dt + s * dt**2 / 2
+    j1 = j - s * dt
+    return x1, v1, a1, j1
+
+
+# ----------------------------------------------------------------------------- goal
+
+
+def _sample_goal(key, params, wp_pos, wp_rot, cfg):
+    """Goal state at the waypoint: returns a dict of the payload flat state and more."""
+    k_speed, k_dir, k_tilt, k_thr, k_rho, k_sw, k_swm, k_td, k_tdd = jax.random.split(key, 9)
+    g = _g_vec(params)
+    m_q, m_l, l = params.m_q, params.m_l, params.l
+    x_T = wp_rot[:, 0]
+
+    speed = jax.random.uniform(k_speed, minval=cfg.speed[0], maxval=cfg.speed[1])
+    frame_x = wp_rot[:, jnp.array([1, 2, 0])]  # column 2 = x_T
+    v_q = speed * _cone(k_dir, frame_x, jnp.deg2rad(cfg.approach_cone_deg))
+
+    z_B = _cone(k_tilt, wp_rot, jnp.deg2rad(cfg.tilt_max_deg))
+    weight = (m_q + m_l) * params.g
+    T = weight * jax.random.uniform(k_thr, minval=cfg.thrust[0], maxval=cfg.thrust[1])
+    f = T * z_B
+
+    # Cable direction in a cone about -z_B (payload below the rotor plane).
+    frame_down = so3.rot_from_z_and_heading(-z_B, x_T)
+    rho = _cone(k_rho, frame_down, jnp.deg2rad(cfg.cable_cone_deg))
+    u = jax.random.normal(k_sw, (3,))
+    u = _normalize(u - jnp.dot(u, rho) * rho)
+    rho_dot = u * jax.random.uniform(k_swm, minval=0.0, maxval=cfg.swing_rate_max)
+
+    x_q = wp_pos
+    x_l = x_q + l * rho
+    v_l = v_q + l * rho_dot
+
+    # Taut dynamics (SPEC §3, with the dynamics' drag): tension and accelerations.
+    a_q_free = g + (f - params.drag_q * v_q) / m_q
+    a_l_free = g - (params.drag_l / m_l) * v_l
+    mu = m_q * m_l / (m_q + m_l)
+    ten = mu * (jnp.dot(rho, a_l_free - a_q_free) + l * jnp.sum(rho_dot**2))
+    a_l = a_l_free - (ten / m_l) * rho
+    a_q = a_q_free + (ten / m_q) * rho
+    rho_ddot = (a_l - a_q) / l
+
+    # Cable force N = ten * rho and its derivatives -> payload jerk and snap.
+    ten_d = ten * jax.random.uniform(k_td, minval=-cfg.tension_rate, maxval=cfg.tension_rate)
+    ten_dd = ten * jax.random.uniform(k_tdd, minval=-cfg.tension_accel, maxval=cfg.tension_accel)
+    N_d = ten_d * rho + ten * rho_dot
+    N_dd = ten_dd * rho + 2.0 * ten_d * rho_dot + ten * rho_ddot
+    j_l = -(N_d + params.drag_l * a_l) / m_l
+    s_l = -(N_dd + params.drag_l * j_l) / m_l
+    return dict(x_l=x_l, v_l=v_l, a_l=a_l, j_l=j_l, s_l=s_l, x_q=x_q, v_q=v_q, a_q=a_q,
+                f=f, tension=ten, rho=rho)
+
+
+# ----------------------------------------------------------------------------- back-propagation
+
+
+def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi, with_records):
+    """Goal sample and K steps back. Returns ``(final carry, goal carry, records, goal)``;
+    the final carry is the seed (the carry freezes when the back-propagation stops) and holds
+    running feasibility statistics; ``records`` (per-step, back in time) only if asked."""
+    k_goal, k_snap, k_jerk, k_imp = jax.random.split(key, 4)
+    dt, K = cfg.dt, cfg.K
+    m_q, m_l, l = params.m_q, params.m_l, params.l
+    m_tot = m_q + m_l
+    g = _g_vec(params)
+    goal = _sample_goal(k_goal, params, wp_pos, wp_rot, cfg)
+    if workspace_lo is not None:
+        lo, hi = jnp.asarray(workspace_lo, jnp.float32), jnp.asarray(workspace_hi, jnp.float32)
+    s_target = jax.random.uniform(k_snap, (3,), minval=-cfg.snap_max, maxval=cfg.snap_max)
+    j_target = jax.random.uniform(k_jerk, (3,), minval=-cfg.jerk_max, maxval=cfg.jerk_max)
+    delta = jax.random.uniform(k_imp, minval=cfg.impact_speed[0], maxval=cfg.impact_speed[1])
+
+    # Goal state through the flat map (reproduces the sampled thrust).
+    x_q, v_q, a_q, ten = _flat_taut(params, goal["x_l"], goal["v_l"], goal["a_l"], goal["j_l"], goal["s_l"])
+    taut = jnp.array(True)
+    f = _thrust_force(params, taut, v_q, a_q, goal["v_l"], goal["a_l"])
+    T = jnp.sqrt(jnp.sum(f * f))
+    R = so3.rot_from_z_and_heading(f, wp_rot[:, 0])
+    zero3 = jnp.zeros(3, jnp.float32)
+    carry0 = dict(
+        taut=taut, frozen=jnp.array(False),
+        x_l=goal["x_l"], v_l=goal["v_l"], a_l=goal["a_l"], j_l=goal["j_l"], s_l=goal["s_l"],
+        x_q=x_q, v_q=v_q, a_q=a_q, j_q=zero3, R=R, T=T, ten=ten,
+        # seed-side neighbours (for the seed's rate and command) and running statistics
+        ob1=zero3, ob2=zero3, T1=T, T_hi=T, T_lo=T, w_hi=zero3,
+        n_steps=jnp.array(0, jnp.int32), stretched=jnp.array(False),
+    )
+
+    def back_step(c, _):
+        # --- taut candidate
+        s_new = c["s_l"] + (s_target - c["s_l"]) * (dt / cfg.snap_tau)  # snap at t-1
+        s_int = 0.5 * (c["s_l"] + s_new)  # constant snap over [t-1, t]
+        xl_t, vl_t, al_t, jl_t = _taylor_back(c["x_l"], c["v_l"], c["a_l"], c["j_l"], s_int, dt)
+        xq_t, vq_t, aq_t, ten_t = _flat_taut(params, xl_t, vl_t, al_t, jl_t, s_new)
+        # --- switch to slack here (going back) when the cable force would vanish
+        switch = c["taut"] & (ten_t / m_l < cfg.slack_accel)
+        # inverse of the inelastic re-tautening impact at t (SPEC §3, dynamics._radial_impulse)
+        rho_t = _normalize(c["x_l"] - c["x_q"])
+        dv = jnp.where(switch, delta, 0.0)
+        vq_pre = c["v_q"] - (m_l / m_tot) * dv * rho_t
+        vl_pre = c["v_l"] + (m_q / m_tot) * dv * rho_t
+        # thrust continuous across the impact: m_q (a_q^- - g) + drag v_q^- = f^+
+        f_post = _thrust_force(params, True, c["v_q"], c["a_q"], c["v_l"], c["a_l"])
+        aq_pre = jnp.where(switch, g + (f_post - params.drag_q * vq_pre) / m_q, c["a_q"])
+        # --- slack candidate (paper's slack A, C and D, E)
+        j_new = c["j_q"] + (j_target - c["j_q"]) * (dt / cfg.jerk_tau)
+        xl_s = c["x_l"] - vl_pre * dt + g * dt**2 / 2
+        vl_s = vl_pre - g * dt
+        xq_s = c["x_q"] - vq_pre * dt + aq_pre * dt**2 / 2 - j_new * dt**3 / 6
+        vq_s = vq_pre - aq_pre * dt + j_new * dt**2 / 2
+        aq_s = aq_pre - j_new * dt
+        # --- choose
+        taut = c["taut"] & ~switch
+        pick = lambda a, b: jnp.where(taut, a, b)  # noqa: E731
+        x_l, v_l, a_l = pick(xl_t, xl_s), pick(vl_t, vl_s), pick(al_t, g)
+        j_l = pick(jl_t, zero3)
+        x_q, v_q, a_q = pick(xq_t, xq_s), pick(vq_t, vq_s), pick(aq_t, aq_s)
+        # jerk of the quadrotor: finite difference while taut (seeds the slack process)
+        j_q = pick((c["a_q"] - aq_t) / dt, j_new)
+        dist = jnp.sqrt(jnp.sum((x_l - x_q) ** 2))
+        # slack -> taut going back: the history would need a pushing cable; stop here.
+        # Likewise where the history would come from outside the workspace.
+        frozen = c["frozen"] | (~taut & (dist >= l))
+        if workspace_lo is not None:
+            pos = jnp.stack([x_q, x_l])
+            frozen = frozen | jnp.any(pos < lo) | jnp.any(pos > hi)
+        f = _thrust_force(params, taut, v_q, a_q, v_l, a_l)
+        T = jnp.sqrt(jnp.sum(f * f))
+        z_new = f / jnp.maximum(T, _EPS)
+        phi = _min_rotation(c["R"][:, 2], z_new)
+        R = _exp_so3(phi) @ c["R"]
+        # mean body rate over [t-1, t]: log(R_{t-1}^T R_t) / dt
+        omega_bar = _log_so3(R.T @ c["R"]) / dt
+        new = dict(
+            taut=taut, frozen=frozen, x_l=x_l, v_l=v_l, a_l=a_l, j_l=j_l, s_l=pick(s_new, c["s_l"]),
+            x_q=x_q, v_q=v_q, a_q=a_q, j_q=j_q, R=R, T=T, ten=pick(ten_t, 0.0),
+            ob1=omega_bar, ob2=c["ob1"], T1=c["T"], T_hi=jnp.maximum(c["T_hi"], T),
+            T_lo=jnp.minimum(c["T_lo"], T), w_hi=jnp.maximum(c["w_hi"], jnp.abs(omega_bar)),
+            n_steps=c["n_steps"] + 1, stretched=c["stretched"] | (~taut & (dist > l + 1e-5)),
+        )
+        new = jax.tree_util.tree_map(lambda a, b: jnp.where(frozen, a, b), c, new)
+        new["frozen"] = frozen
+        rec = (_record(new), jnp.where(frozen, 0.0, omega_bar), frozen) if with_records else None
+        return new, rec
+
+    final, recs = jax.lax.scan(back_step, carry0, None, length=K)
+    return final, carry0, recs, goal
+
+
+def _record(c):
+    return dict(x_q=c["x_q"], v_q=c["v_q"], a_q=c["a_q"], x_l=c["x_l"], v_l=c["v_l"],
+                a_l=c["a_l"], j_l=c["j_l"], rot=c["R"], thrust=c["T"],
+                tension=jnp.where(c["taut"], c["ten"], 0.0), taut=c["taut"])
+
+
+def _violation(params, cfg, final, goal, workspace_lo, workspace_hi):
+    """>= 0, 0 iff the draw is feasible (thrust, rates, cable, length, goal tension/workspace)."""
+    viol = jnp.maximum(final["T_hi"] - params.T_max, 0.0) / params.T_max + jnp.maximum(-final["T_lo"], 0.0)
+    viol = viol + jnp.sum(jnp.maximum(final["w_hi"] - params.omega_max, 0.0) / params.omega_max)
+    viol = viol + final["stretched"].astype(jnp.float32) + (goal["tension"] <= 0.0).astype(jnp.float32)
+    viol = viol + jnp.maximum(cfg.min_steps - final["n_steps"], 0) / cfg.K
+    if workspace_lo is not None:
+        lo, hi = jnp.asarray(workspace_lo, jnp.float32), jnp.asarray(workspace_hi, jnp.float32)
+        pos = jnp.stack([goal["x_q"], goal["x_l"]])
+        viol = viol + jnp.sum(jnp.maximum(lo - pos, 0.0)) + jnp.sum(jnp.maximum(pos - hi, 0.0))
+    return jnp.where(jnp.isfinite(viol), viol, 1e6)
+
+
+def _seed_from_carry(params, cfg, final):
+    """Seed state and implied action from the frozen final carry (no per-step arrays)."""
+    omega = 1.5 * final["ob1"] - 0.5 * final["ob2"]
+    state = SystemState(
+        x_q=final["x_q"], v_q=final["v_q"], quat=so3.rot_to_quat(final["R"]), omega=omega,
+        thrust=final["T"], x_l=final["x_l"], v_l=final["v_l"], taut=final["taut"],
+        tension=jnp.where(final["taut"], final["ten"], 0.0),
+    )
+    lead = 1.0 if cfg.lead else 0.0
+    T0, T1 = final["T"], final["T1"]
+    T_cmd = 0.5 * (T0 + T1) + lead * params.tau_thrust * (T1 - T0) / cfg.dt
+    w_cmd = final["ob1"] + lead * params.tau_rate * (final["ob2"] - final["ob1"]) / cfg.dt
+    action = jnp.clip(dynamics.command_to_action(params, T_cmd, w_cmd), -1.0, 1.0)
+    return state, action
+
+
+def _candidate(key, params, wp_pos, wp_rot, cfg, workspace_lo=None, workspace_hi=None) -> Trajectory:
+    """One back-propagated candidate as a chronological ``Trajectory`` with its feasibility."""
+    dt, K = cfg.dt, cfg.K
+    final, carry0, (recs, omega_bar, frozen), goal = _back_propagate(
+        key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi, with_records=True)
+    # chronological: reverse the back-propagated steps and append the goal
+    recs = jax.tree_util.tree_map(lambda ys, y0: jnp.concatenate([ys[::-1], y0[None]], 0), recs, _record(carry0))
+    omega_bar = omega_bar[::-1]  # (K, 3), step t -> t+1
+    start = jnp.sum(frozen.astype(jnp.int32))  # index of the seed (0 unless truncated)
+
+    # instantaneous rates: mean of neighbouring steps, linear extrapolation at the ends
+    t_idx = jnp.arange(K + 1)
+    ob_next = omega_bar[jnp.minimum(t_idx, K - 1)]
+    ob_next2 = omega_bar[jnp.minimum(t_idx + 1, K - 1)]
+    ob_prev = omega_bar[jnp.maximum(t_idx - 1, 0)]
+    ob_prev2 = omega_bar[jnp.maximum(t_idx - 2, 0)]
+    omega = jnp.where((t_idx == start)[:, None], 1.5 * ob_next - 0.5 * ob_next2, 0.5 * (ob_prev + ob_next))
+    omega = omega.at[K].set(1.5 * ob_prev[K] - 0.5 * ob_prev2[K])
+
+    # implied commands (lead-compensated for the first-order motor lag and rate loop)
+    T_all = recs["thrust"]
+    T_mean = 0.5 * (T_all[1:] + T_all[:-1])
+    T_rate = (T_all[1:] - T_all[:-1]) / dt
+    omega_rate = (omega[1:] - omega[:-1]) / dt  # (K, 3), rate change over each step
+    lead = 1.0 if cfg.lead else 0.0
+    thrust_cmd = T_mean + lead * params.tau_thrust * T_rate
+    omega_cmd = omega_bar + lead * params.tau_rate * omega_rate
+    I = params.inertia
+    moment = I * omega_rate + jnp.cross(omega_bar, I * omega_bar)
+
+    viol = _violation(params, cfg, final, goal, workspace_lo, workspace_hi)
+    return Trajectory(
+        x_q=recs["x_q"], v_q=recs["v_q"], a_q=recs["a_q"], x_l=recs["x_l"], v_l=recs["v_l"],
+        a_l=recs["a_l"], j_l=recs["j_l"], rot=recs["rot"], thrust=T_all, tension=recs["tension"],
+        taut=recs["taut"], omega=omega, omega_bar=omega_bar, thrust_cmd=thrust_cmd,
+        omega_cmd=omega_cmd, moment=moment, feasible=viol <= 0.0, violation=viol,
+        stretched=final["stretched"], goal_tension_ok=goal["tension"] > 0.0, start=start,
+    )
+
+
+def _state_at(traj: Trajectory, i: int) -> SystemState:
+    """The seeded SystemState at index i (the phase is the seeded one, not re-derived)."""
+    return SystemState(
+        x_q=traj.x_q[i], v_q=traj.v_q[i], quat=so3.rot_to_quat(traj.rot[i]), omega=traj.omega[i],
+        thrust=traj.thrust[i], x_l=traj.x_l[i], v_l=traj.v_l[i], taut=traj.taut[i],
+        tension=traj.tension[i],
+    )
+
+
+# ----------------------------------------------------------------------------- public API
+
+
+def seed_trajectory(key, params: DynamicsParams, wp_pos, wp_rot, cfg: HDSSConfig = HDSSConfig(),
+                    workspace_lo=None, workspace_hi=None) -> Trajectory:
+    """Best of ``cfg.n_candidates`` back-propagated trajectories (the one ``seed_state``
+    with the same key seeds from): chronological, index 0 the seed, K the goal."""
+    wp_pos = jnp.asarray(wp_pos, jnp.float32)
+    wp_rot = jnp.asarray(wp_rot, jnp.float32)
+    keys = jax.random.split(key, cfg.n_candidates)
+    trajs = jax.vmap(lambda k: _candidate(k, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi))(keys)
+    idx = jnp.where(jnp.any(trajs.feasible), jnp.argmax(trajs.feasible), jnp.argmin(trajs.violation))
+    return jax.tree_util.tree_map(lambda x: x[idx], trajs)
+
+
+def candidate_trajectory(key, params: DynamicsParams, wp_pos, wp_rot, cfg: HDSSConfig = HDSSConfig(),
+                         workspace_lo=None, workspace_hi=None) -> Trajectory:
+    """A single back-propagated draw, without rejection (for measuring feasible fractions)."""
+    return _candidate(key, params, jnp.asarray(wp_pos, jnp.float32), jnp.asarray(wp_rot, jnp.float32),
+                      cfg, workspace_lo, workspace_hi)
+
+
+def seed_state(key, params: DynamicsParams, wp_pos, wp_rot, cfg: HDSSConfig = HDSSConfig(),
+               workspace_lo=None, workspace_hi=None) -> SeedResult:
+    """An HDSS seed before a goal state at the waypoint (jit/vmap-safe).
+
+    Same draw as ``seed_trajectory`` with the same key, computed without per-step arrays
+    (only the frozen final carry of each candidate), which is what a reset needs."""
+    wp_pos = jnp.asarray(wp_pos, jnp.float32)
+    wp_rot = jnp.asarray(wp_rot, jnp.float32)
+
+    def one(k):
+        final, _, _, goal = _back_propagate(k, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi,
+                                            with_records=False)
+        state, action = _seed_from_carry(params, cfg, final)
+        return state, action, _violation(params, cfg, final, goal, workspace_lo, workspace_hi)
+
+    states, actions, viols = jax.vmap(one)(jax.random.split(key, cfg.n_candidates))
+    feasible = viols <= 0.0
+    idx = jnp.where(jnp.any(feasible), jnp.argmax(feasible), jnp.argmin(viols))
+    pick = lambda x: x[idx]  # noqa: E731
+    return SeedResult(state=jax.tree_util.tree_map(pick, states), action=actions[idx],
+                      feasible=feasible[idx], is_hdss=jnp.array(True))
+
+
+def hover_seed(key, params: DynamicsParams, workspace_lo, workspace_hi) -> SeedResult:
+    """Hover at a uniformly random workspace position: upright, at rest, payload ``l`` below
+    (the quadrotor's height is drawn in ``[lo_z + l, hi_z]`` so the payload is inside too)."""
+    lo = jnp.asarray(workspace_lo, jnp.float32)
+    hi = jnp.asarray(workspace_hi, jnp.float32)
+    lo = lo.at[2].add(params.l)
+    x_q = jax.random.uniform(key, (3,), minval=lo, maxval=hi)
+    state = dynamics.hover_state(params, x_q)
+    action = dynamics.command_to_action(params, dynamics.hover_thrust(params), jnp.zeros(3))
+    return SeedResult(state=state, action=action, feasible=jnp.array(True), is_hdss=jnp.array(False))
+
+
+def composite_seed(key, params: DynamicsParams, wp_pos, wp_rot, cfg: HDSSConfig, workspace_lo, workspace_hi) -> SeedResult:
+    """HDSS seed with probability ``cfg.hdss_fraction``, else hover at a random workspace
+    position; an HDSS draw with no feasible candidate falls back to hover. One draw, jit-safe."""
+    k_mix, k_hdss, k_hover = jax.random.split(key, 3)
+    hover = hover_seed(k_hover, params, workspace_lo, workspace_hi)
+    if cfg.hdss_fraction <= 0.0:  # static config: the "w/o HDSS" baseline skips the seeding
+        return hover
+    hd = seed_state(k_hdss, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi)
+    use = (jax.random.uniform(k_mix) < cfg.hdss_fraction) & hd.feasible
+    out = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), hd, hover)
+    return out.replace(is_hdss=use, feasible=jnp.where(use, hd.feasible, True))
+
+
+# ----------------------------------------------------------------------------- replay (tests, notebooks)
+
+
+def replay(params: DynamicsParams, traj: Trajectory, mode: str = "rate", n_extra: int = 0):
+    """Fly the trajectory's implied commands open loop from its seed.
+
+    ``mode="rate"``: normalised actions through ``dynamics.step`` (motor lag, rate loop);
+    ``mode="force"``: implied thrust and moment through ``dynamics.step_force``.
+    After the K steps the last command is held for ``n_extra`` steps.
+    Returns the stacked states (K + n_extra + 1 entries, index 0 the seed, which is index
+    ``traj.start`` of the trajectory; the goal is reached at replay index ``K - traj.start``).
+    """
+    K = traj.thrust_cmd.shape[0]
+    idx = jnp.minimum(traj.start + jnp.arange(K + n_extra), K - 1)
+    s0 = _state_at(traj, traj.start)
+    if mode == "rate":
+        acts = jax.vmap(lambda i: dynamics.command_to_action(params, traj.thrust_cmd[i], traj.omega_cmd[i]))(idx)
+
+        def body(s, a):
+            s = dynamics.step(params, s, a)
+            return s, s
+        xs = acts
+    elif mode == "force":
+        T_mean = 0.5 * (traj.thrust[1:] + traj.thrust[:-1])
+        xs = (T_mean[idx], traj.moment[idx])
+
+        def body(s, x):
+            s = dynamics.step_force(params, s, x[0], x[1])
+            return s, s
+    else:
+        raise ValueError(f"mode must be 'rate' or 'force', got {mode!r}")
+    _, states = jax.lax.scan(body, s0, xs)
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b], 0), s0, states)
+
+
+def attitude_error(rot_B, wp_rot):
+    """theta_err (rad): rotation angle of ``R_T^T R_B`` (SPEC §2)."""
+    return so3.rotation_angle(wp_rot.T @ rot_B)
+
+
+def traversal_check(params: DynamicsParams, states: SystemState, wp_pos, wp_rot, K,
+                    radius: float = 0.75, eps_theta_deg: float = 25.0):
+    """Distance and attitude error at replay step K (may be traced), and whether the gate is
+    traversed (SPEC §2): at some step ``(x_q - wp) . x_T`` turns from <= 0 to > 0 with
+    distance < radius and theta_err < eps_theta at that step (the env's rule, step by step).
+    ``dist_cross``/``att_err_cross`` are taken at the traversing crossing, else the first one.
+    ``states`` stacked, index 0 the seed."""
+    rots = jax.vmap(so3.quat_to_rot)(states.quat)
+    err = jax.vmap(lambda R: attitude_error(R, wp_rot))(rots)
+    dist = jnp.sqrt(jnp.sum((states.x_q - wp_pos) ** 2, -1))
+    along = (states.x_q - wp_pos) @ wp_rot[:, 0]
+    cross = (along[:-1] <= 0.0) & (along[1:] > 0.0)
+    good = cross & (dist[1:] < radius) & (err[1:] < jnp.deg2rad(eps_theta_deg))
+    ok = jnp.any(good)
+    i = jnp.where(ok, jnp.argmax(good), jnp.argmax(cross)) + 1
+    return dict(dist_goal=dist[K], att_err_goal=err[K], crossed=jnp.any(cross), cross_index=i,
+                dist_cross=dist[i], att_err_cross=err[i], traversed=ok)
