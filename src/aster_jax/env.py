@@ -1,0 +1,676 @@
+"""The ASTER environment: a brax ``Env`` for ONE quadrotor-cable-payload system.
+
+Owns the task (paper II-B, II-E, SPEC §5, §7): the observation, the action mapping, the four
+reward terms, the traversal test, workspace termination, the waypoint queue, per-episode
+domain randomisation, the auto-reset with a fresh composite (HDSS / hover) seed, and the
+evaluation mode that flies a fixed track. It must not integrate physics (``dynamics``), seed
+states (``hdss``) or know about the learner (``ppo``). Written unbatched; ``jax.vmap`` it.
+
+Public API
+----------
+``EnvConfig``         frozen configuration (paper Table I defaults, documented choices);
+                      ``EnvConfig().replace(**overrides)`` refuses unknown or invalid values
+``AsterEnv(config, track=None)``  brax ``Env``: ``reset(rng)``, ``step(state, action)``,
+                      ``observation_size == 37``, ``action_size == 4``; with ``track`` (a
+                      ``tracks.Track``) it flies that track (evaluation mode)
+``AsterEnv.reset_with_track(rng, track_arrays)``  evaluation mode with a per-env track
+``AsterState``        the env's own state (``brax State.pipeline_state``)
+``observation(cfg, state)``, ``traversal(...)``, ``reward_target``, ``reward_safe``,
+``reward_crash``, ``reward_smooth``, ``outside_workspace``   the pieces, for tests
+``wrap_for_brax_training(env, ...)``  ``wrap_env_fn`` for ``brax.training.agents.ppo.train``:
+                      vmap + episode bookkeeping, WITHOUT brax's AutoResetWrapper
+
+Observation (37,), in this order (SPEC §5; rotation matrices flattened row-major, i.e.
+``R.reshape(9)``)::
+
+    [0:3]   dx_q1 / k_q      quadrotor -> current waypoint, world
+    [3:6]   dx_q2 / k_q      quadrotor -> next waypoint, world
+    [6:9]   v_q / k_v
+    [9:18]  vec(R_B^T)       R_B^T = (R_T^W)^T R_B^W of the current waypoint
+    [18:21] x_l^B / k_l      payload in the body frame
+    [21:24] v_l / k_v
+    [24:33] vec(R_T^W)       current waypoint frame
+    [33:37] a_prev           the previous (clipped) action, in [-1, 1]
+
+Episode semantics (docs/CONTRACTS.md): on the step where an episode ends ``done == 1``,
+``reward`` is the reward of that final transition, ``info["truncation"] == 1`` (and
+``info["time_out"]``, brax's name) iff it ended by the time limit without terminating,
+``info["final_obs"]`` is the observation reached before the reset (``== obs`` when not
+done) and ``obs`` is already the first observation of a new episode, drawn from a FRESH
+composite seed (new waypoints, new randomised parameters, new seed) with the env's own key
+chain. ``info["steps"]`` counts the steps of the current episode (on a done step: the length
+of the finished one), as brax's EpisodeWrapper does.
+
+Performance: the reset (an HDSS seed, 8 candidates x 60 back-propagated steps, costs as
+much as some 100-500 env steps on a CPU) and the waypoint resampling run through
+``_sparse_where``, whose vmap rule evaluates them only for the environments that need them
+(indices compacted with ``jnp.nonzero``, served in chunks of ``EnvConfig.reset_chunk`` of
+the batch by a batch-level ``lax.while_loop``, skipped by a ``lax.cond`` when no env needs
+them), instead of for every environment on every step as a ``jnp.where`` auto-reset would. The result equals ``jnp.where(done, reset(key), stepped)``
+per environment (tested); unbatched it is a ``lax.cond``.
+
+Design choices (not given by the paper): episode time limit 10 s (1000 steps at 100 Hz; the
+paper's 10-waypoint random tracks take ~6 s); inverted-waypoint probability 0.3; ``x_T`` of a
+sampled waypoint is the horizontal direction of travel from the previous waypoint turned by
+``U(-45, 45)`` deg (the first waypoint of a queue: uniform yaw); waypoints are kept within
+``|x|, |y| <= 5`` m by mirroring the offset (3 m from the walls, room for a 0.6 s seed); the
+training episode never ends on its own after a traversal; parameters are re-randomised at
+every reset (``m_l``, ``l`` +-20 %). Completing the last waypoint of a track is a
+termination (not a truncation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, Mapping, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs import base as brax_base
+from brax.envs.wrappers import training as brax_training
+from flax import struct
+from jax.custom_batching import custom_vmap
+
+from aster_jax import dynamics as dyn
+from aster_jax import hdss, so3
+from aster_jax import tracks as tr
+from aster_jax.dynamics import DynamicsParams, SystemState
+
+OBS_SIZE = 37
+ACTION_SIZE = 4
+
+# ----------------------------------------------------------------------------- configuration
+
+
+def _freeze(mapping) -> tuple:
+    """dict -> sorted tuple of (name, value) pairs (hashable, frozen); lists -> tuples."""
+    if isinstance(mapping, tuple) and all(isinstance(p, tuple) and len(p) == 2 for p in mapping):
+        items = mapping
+    elif isinstance(mapping, Mapping):
+        items = tuple(mapping.items())
+    else:
+        raise TypeError(f"expected a mapping, got {type(mapping).__name__}")
+    fix = lambda v: tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v  # noqa: E731
+    return tuple(sorted((str(k), fix(v)) for k, v in items))
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Environment configuration. Defaults: paper Table I, and this project's documented
+    choices where the paper is silent. Change with ``EnvConfig().replace(field=value)``."""
+
+    k_q: tuple = (4.0, 4.0, 3.0)
+    """m, per-axis scale of the waypoint offsets dx_q1, dx_q2 in the observation (Table I)."""
+    k_v: tuple = (5.0, 5.0, 5.0)
+    """m/s, per-axis scale of v_q and v_l in the observation (Table I)."""
+    k_l: tuple = (0.5, 0.5, 0.5)
+    """m, per-axis scale of x_l^B in the observation (Table I)."""
+    sigma_p: float = 3.0
+    """1/m, decay of the traversal position reward lambda_1 exp(-sigma_p |dx_q1|) (Table I)."""
+    sigma_theta: float = 2.0
+    """1/rad, decay of the traversal attitude reward lambda_2 exp(-sigma_theta theta_err)."""
+    eps_theta: float = 25.0
+    """deg, attitude tolerance of a traversal: theta_err < eps_theta (Table I)."""
+    L: float = 0.75
+    """m, proximity of a traversal: |x_q - x_wp| < L at the plane crossing (Table I)."""
+    C: float = 5.0
+    """constant traversal bonus (Table I)."""
+    lambda_1: float = 10.0
+    """weight of the traversal position term (Table I)."""
+    lambda_2: float = 10.0
+    """weight of the traversal attitude term (Table I)."""
+    lambda_3: float = 1e-4
+    """weight of the smoothness penalty -lambda_3 |a_t - a_{t-1}| (Table I)."""
+    r_exceed: float = 3.0
+    """penalty per step while the payload is above the rotor plane, z_l^B > 0 (Table I)."""
+    r_bound: float = 10.0
+    """penalty when the quadrotor or the payload leaves the workspace; terminates (Table I)."""
+    workspace_lo: tuple = (-8.0, -8.0, 0.1)
+    """m, lower corner of the workspace W (Table I: [-8, 8]^2 x [0.1, 8])."""
+    workspace_hi: tuple = (8.0, 8.0, 8.0)
+    """m, upper corner of the workspace W."""
+    episode_length_s: float = 10.0
+    """s, time limit of a training episode (chosen: 1000 steps at 100 Hz; truncation)."""
+    p_inverted: float = 0.3
+    """probability that a sampled training waypoint is inverted (chosen)."""
+    wp_offset_xy: float = 2.0
+    """m, next waypoint offset U([-w, w]^2) horizontally from the previous one (SPEC §7)."""
+    wp_height: tuple = (0.5, 3.0)
+    """m, absolute height range of sampled waypoints (SPEC §7)."""
+    wp_region_xy: float = 5.0
+    """m, sampled waypoints stay within |x|, |y| <= this (offsets mirrored; chosen)."""
+    heading_noise_deg: float = 45.0
+    """deg, x_T = direction of travel from the previous waypoint turned by U(-x, x) (chosen)."""
+    dynamics: Any = ()
+    """overrides of ``DynamicsParams.nominal`` as a mapping, e.g. ``{"m_l": 0.042}``."""
+    randomize: Any = (("l", 0.2), ("m_l", 0.2))
+    """per-episode domain randomisation: field -> relative half-width (paper: m_l, l +-20 %);
+    ``{}`` disables it."""
+    hdss: Any = None
+    """``hdss.HDSSConfig`` of the composite reset (None: its defaults; 90 % HDSS)."""
+    reset_chunk: float = 1.0 / 128.0
+    """performance only: under vmap, resets are computed for the ending environments only,
+    in chunks of this fraction of the batch (``_sparse_where``)."""
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        for name in ("dynamics", "randomize"):
+            try:
+                set_(name, _freeze(getattr(self, name)))
+            except TypeError as e:
+                raise ValueError(f"EnvConfig.{name}: {e}") from None
+        for name in ("k_q", "k_v", "k_l", "workspace_lo", "workspace_hi", "wp_height"):
+            v = getattr(self, name)
+            if isinstance(v, (list, np.ndarray)):
+                set_(name, tuple(float(x) for x in v))
+        if self.hdss is None:
+            set_("hdss", hdss.HDSSConfig())
+        elif isinstance(self.hdss, Mapping):  # e.g. from JSON (to_dict)
+            try:
+                h = {k: tuple(v) if isinstance(v, list) else v for k, v in self.hdss.items()}
+                set_("hdss", hdss.HDSSConfig(**h))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"EnvConfig.hdss: {e}") from None
+        _validate(self)
+
+    def replace(self, **overrides) -> "EnvConfig":
+        """A copy with ``overrides``; unknown fields and invalid values raise ValueError."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ValueError(f"EnvConfig has no field(s) {unknown}; fields: {sorted(names)}")
+        return dataclasses.replace(self, **overrides)
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> "EnvConfig":
+        """Inverse of ``to_dict`` (lists become tuples); unknown keys raise ValueError."""
+        return cls().replace(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+    def dynamics_params(self) -> DynamicsParams:
+        """Nominal dynamics parameters with ``dynamics`` overrides applied."""
+        return DynamicsParams.nominal(**dict(self.dynamics))
+
+    @property
+    def dt(self) -> float:
+        return float(dict(self.dynamics).get("dt", 0.01))
+
+    @property
+    def episode_steps(self) -> int:
+        return max(1, int(round(self.episode_length_s / self.dt)))
+
+    def to_dict(self) -> dict:
+        """Plain-Python view (for JSON next to checkpoints)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("dynamics", "randomize"):
+                v = dict(v)
+            elif f.name == "hdss":
+                v = dataclasses.asdict(v)
+            out[f.name] = v
+        return out
+
+
+def _validate(cfg: EnvConfig) -> None:
+    def fail(name, msg):
+        raise ValueError(f"EnvConfig.{name}: {msg}, got {getattr(cfg, name)!r}")
+
+    def number(x):
+        return isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool) and math.isfinite(x)
+
+    def vec(name, n, positive=False):
+        v = getattr(cfg, name)
+        if not (isinstance(v, tuple) and len(v) == n and all(number(x) for x in v)):
+            fail(name, f"expected {n} finite numbers")
+        if positive and not all(x > 0 for x in v):
+            fail(name, "every entry must be > 0")
+
+    for name in ("k_q", "k_v", "k_l"):
+        vec(name, 3, positive=True)
+    for name in ("sigma_p", "sigma_theta", "C", "lambda_1", "lambda_2", "lambda_3", "r_exceed", "r_bound",
+                 "wp_offset_xy", "wp_region_xy", "heading_noise_deg"):
+        if not number(getattr(cfg, name)) or getattr(cfg, name) < 0:
+            fail(name, "must be a finite number >= 0")
+    for name in ("L", "episode_length_s"):
+        if not number(getattr(cfg, name)) or getattr(cfg, name) <= 0:
+            fail(name, "must be a finite number > 0")
+    if not number(cfg.eps_theta) or not 0 < cfg.eps_theta <= 180:
+        fail("eps_theta", "must be in (0, 180] degrees")
+    if not number(cfg.p_inverted) or not 0 <= cfg.p_inverted <= 1:
+        fail("p_inverted", "must be a probability in [0, 1]")
+    if cfg.heading_noise_deg > 180:
+        fail("heading_noise_deg", "must be <= 180")
+    vec("workspace_lo", 3)
+    vec("workspace_hi", 3)
+    lo, hi = np.asarray(cfg.workspace_lo), np.asarray(cfg.workspace_hi)
+    if not np.all(lo < hi):
+        fail("workspace_hi", f"must exceed workspace_lo {cfg.workspace_lo} on every axis")
+    vec("wp_height", 2)
+    if not lo[2] < cfg.wp_height[0] <= cfg.wp_height[1] < hi[2]:
+        fail("wp_height", f"must be (lo, hi) with lo <= hi inside the workspace height ({lo[2]}, {hi[2]})")
+    if not (-cfg.wp_region_xy > max(lo[0], lo[1]) and cfg.wp_region_xy < min(hi[0], hi[1])):
+        fail("wp_region_xy", "the waypoint region |x|, |y| <= wp_region_xy must lie inside the workspace")
+    if not number(cfg.reset_chunk) or not 0 < cfg.reset_chunk <= 1:
+        fail("reset_chunk", "must be a fraction in (0, 1]")
+    if not isinstance(cfg.hdss, hdss.HDSSConfig):
+        fail("hdss", "expected an hdss.HDSSConfig")
+    try:
+        params = cfg.dynamics_params()
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"EnvConfig.dynamics: {e}") from None
+    for name, s in cfg.randomize:
+        if not hasattr(params, name) or name in ("dt", "n_substeps"):
+            fail("randomize", f"unknown or static dynamics field {name!r}")
+        if not number(s) or not 0 <= s < 1:
+            fail("randomize", f"spread of {name!r} must be in [0, 1)")
+
+
+# ----------------------------------------------------------------------------- state
+
+
+@struct.dataclass
+class AsterState:
+    """The env's own state of ONE system (``brax State.pipeline_state``)."""
+
+    sys: SystemState  # physical state (dynamics.SystemState)
+    params: DynamicsParams  # this episode's (randomised) physical parameters
+    wp_pos: jax.Array  # (2, 3) m, world: current and next waypoint positions
+    wp_rot: jax.Array  # (2, 3, 3) R_T^W of the current and next waypoint
+    n_traversed: jax.Array  # () int32, waypoints traversed in this episode (track index)
+    prev_action: jax.Array  # (4,) the previous (clipped) action in [-1, 1]
+    t: jax.Array  # () int32, steps taken in this episode
+    t_limit: jax.Array  # () int32, time limit of this episode in steps
+    rng: jax.Array  # (2,) uint32 PRNG key, this environment's key chain
+    is_hdss: jax.Array  # () bool, this episode started from an HDSS seed
+    track: Optional[tr.TrackArrays] = None  # evaluation mode: the track being flown
+
+
+# ----------------------------------------------------------------------------- task pieces
+
+
+def outside_workspace(x: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """True when the point x (3,) is outside the box [lo, hi]."""
+    return jnp.any(x < lo) | jnp.any(x > hi)
+
+
+def attitude_error(rot_B: jax.Array, wp_rot: jax.Array) -> jax.Array:
+    """theta_err (rad): rotation angle of R_B^T = (R_T^W)^T R_B^W (SPEC §2), NaN-safe."""
+    return so3.rotation_angle(wp_rot.T @ rot_B)
+
+
+def traversal(cfg: EnvConfig, x_prev, x_new, rot_B_new, wp_pos, wp_rot):
+    """Traversal of a waypoint during one step (SPEC §2).
+
+    Plane crossing: ``(x_q - x_wp) . x_T`` goes from <= 0 (before the step) to > 0 (after),
+    with ``|x_q - x_wp| < L`` and ``theta_err < eps_theta`` after the step.
+    Returns ``(traversed, distance, theta_err)`` (bool, m, rad).
+    """
+    x_t = wp_rot[:, 0]
+    before = jnp.dot(x_prev - wp_pos, x_t)
+    after = jnp.dot(x_new - wp_pos, x_t)
+    dist = jnp.sqrt(jnp.sum((x_new - wp_pos) ** 2))
+    theta = attitude_error(rot_B_new, wp_rot)
+    ok = (before <= 0.0) & (after > 0.0) & (dist < cfg.L) & (theta < math.radians(cfg.eps_theta))
+    return ok, dist, theta
+
+
+def reward_target(cfg: EnvConfig, traversed, dist, theta_err) -> jax.Array:
+    """lambda_1 exp(-sigma_p |dx_q1|) + lambda_2 exp(-sigma_theta theta_err) + C on a
+    traversal, else 0."""
+    r = cfg.lambda_1 * jnp.exp(-cfg.sigma_p * dist) + cfg.lambda_2 * jnp.exp(-cfg.sigma_theta * theta_err) + cfg.C
+    return jnp.where(traversed, r, 0.0)
+
+
+def reward_safe(cfg: EnvConfig, z_l_body) -> jax.Array:
+    """-r_exceed while the payload is above the rotor plane (z_l^B > 0), else 0."""
+    return jnp.where(z_l_body > 0.0, -cfg.r_exceed, 0.0)
+
+
+def reward_crash(cfg: EnvConfig, crashed) -> jax.Array:
+    """-r_bound when the quadrotor or the payload left the workspace, else 0."""
+    return jnp.where(crashed, -cfg.r_bound, 0.0)
+
+
+def reward_smooth(cfg: EnvConfig, action, prev_action) -> jax.Array:
+    """-lambda_3 |a_t - a_{t-1}| (Euclidean norm)."""
+    d = action - prev_action
+    return -cfg.lambda_3 * jnp.sqrt(jnp.sum(d * d))
+
+
+def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
+    """The 37 scaled values of the module docstring, for the state ``s``."""
+    sys = s.sys
+    R = so3.quat_to_rot(sys.quat)
+    rot_T = s.wp_rot[0]
+    k_q = jnp.asarray(cfg.k_q, jnp.float32)
+    k_v = jnp.asarray(cfg.k_v, jnp.float32)
+    k_l = jnp.asarray(cfg.k_l, jnp.float32)
+    obs = jnp.concatenate([
+        (s.wp_pos[0] - sys.x_q) / k_q,
+        (s.wp_pos[1] - sys.x_q) / k_q,
+        sys.v_q / k_v,
+        (rot_T.T @ R).reshape(9),
+        (R.T @ (sys.x_l - sys.x_q)) / k_l,
+        sys.v_l / k_v,
+        rot_T.reshape(9),
+        s.prev_action,
+    ])
+    return jnp.nan_to_num(obs, nan=0.0, posinf=1e3, neginf=-1e3)
+
+
+def _finite(sys: SystemState) -> jax.Array:
+    leaves = (sys.x_q, sys.v_q, sys.quat, sys.omega, sys.x_l, sys.v_l, sys.thrust)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+# ----------------------------------------------------------------------------- sparse select
+
+
+def _sparse_where(fn, chunk_fraction: float):
+    """``g(pred, operand, default) == (fn(operand) if pred else default)`` for one env.
+
+    Unbatched it is a ``lax.cond``. Under ``vmap`` (custom rule) the indices of the
+    environments with ``pred`` are compacted (``jnp.nonzero``) and ``fn`` runs on chunks of
+    ``ceil(chunk_fraction * batch)`` of them in a ``lax.while_loop`` until all are served, so
+    the work is proportional to the number of environments that need ``fn`` (nothing runs
+    when none does) and ``fn`` appears once in the compiled program.
+    """
+
+    @custom_vmap
+    def g(pred, operand, default):
+        return jax.lax.cond(pred, lambda: fn(operand), lambda: default)
+
+    @g.def_vmap
+    def rule(axis_size, in_batched, pred, operand, default):
+        pred_b, op_b, def_b = in_batched
+
+        def bcast(x, b):
+            return x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+
+        pred = bcast(pred, pred_b)
+        operand = jax.tree_util.tree_map(bcast, operand, op_b)
+        default = jax.tree_util.tree_map(bcast, default, def_b)
+        chunk = min(axis_size, max(1, int(math.ceil(chunk_fraction * axis_size))))
+        n = jnp.sum(pred.astype(jnp.int32))
+        # Indices of the selected envs first, padded with an out-of-range index.
+        idx_all = jnp.nonzero(pred, size=axis_size + chunk, fill_value=axis_size)[0]
+
+        def body(carry):
+            c, out = carry
+            idx = jax.lax.dynamic_slice(idx_all, (c * chunk,), (chunk,))
+            sub = jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0, mode="clip"), operand)
+            new = jax.vmap(fn)(sub)
+            out = jax.tree_util.tree_map(lambda d, v: d.at[idx].set(v.astype(d.dtype), mode="drop"), out, new)
+            return c + 1, out
+
+        def serve():
+            return jax.lax.while_loop(lambda carry: carry[0] * chunk < n, body, (jnp.zeros((), jnp.int32), default))[1]
+
+        # The cond skips the loop entirely when no env needs fn: on XLA:CPU merely entering a
+        # while loop with a large body costs ~0.5 ms, a skipped cond branch almost nothing.
+        out = jax.lax.cond(n > 0, serve, lambda: default)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return g
+
+
+# ----------------------------------------------------------------------------- environment
+
+
+class AsterEnv(brax_base.Env):
+    """Quadrotor with a cable-suspended payload flying through attitude-constrained waypoints.
+
+    ``AsterEnv(config)``: training mode, endless random waypoints (SPEC §7), composite
+    resets. ``AsterEnv(config, track)``: evaluation mode, flies ``track`` (a ``tracks.Track``
+    or ``tracks.TrackArrays``): fixed waypoint sequence, the episode ends after the last
+    waypoint (termination, ``metrics["track_completed"] == 1``), a crash or the track's time
+    limit; start as the track says (hover before the first waypoint, or an HDSS seed).
+    """
+
+    def __init__(self, config: Optional[EnvConfig] = None, track: Any = None):
+        self.cfg = config if config is not None else EnvConfig()
+        self.nominal = self.cfg.dynamics_params()
+        self.sampler = tr.SamplerParams.from_config(self.cfg)
+        self._spread = dict(self.cfg.randomize)
+        self._lo = np.asarray(self.cfg.workspace_lo, np.float32)
+        self._hi = np.asarray(self.cfg.workspace_hi, np.float32)
+        if isinstance(track, tr.Track):
+            track.check_workspace(self.cfg.workspace_lo, self.cfg.workspace_hi)
+            track = track.arrays()
+        self.track: Optional[tr.TrackArrays] = track
+        self.track_mode = track is not None
+        self._auto_reset = _sparse_where(self._fresh_operand, self.cfg.reset_chunk)
+        self._resample = _sparse_where(self._resample_queue, self.cfg.reset_chunk)
+
+    # -- brax Env interface -------------------------------------------------
+
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_SIZE
+
+    @property
+    def backend(self) -> str:
+        return "aster_jax"
+
+    @property
+    def dt(self) -> float:
+        return self.nominal.dt
+
+    @property
+    def episode_steps(self) -> int:
+        """Time limit of a training episode, in steps."""
+        return self.cfg.episode_steps
+
+    def reset(self, rng: jax.Array) -> brax_base.State:
+        """A new episode from a fresh composite seed (training) or the track start."""
+        return self._initial_state(*self._fresh(rng, self.track))
+
+    def reset_with_track(self, rng: jax.Array, track: tr.TrackArrays) -> brax_base.State:
+        """Evaluation mode: a new episode on ``track`` (one env's ``TrackArrays``; vmap this
+        with a batch of tracks from ``tracks.stack_tracks`` to fly one track per env)."""
+        if not self.track_mode:
+            raise ValueError("reset_with_track needs an AsterEnv built with a track (evaluation mode)")
+        return self._initial_state(*self._fresh(rng, track))
+
+    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+        cfg = self.cfg
+        s: AsterState = state.pipeline_state
+        a = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32)), -1.0, 1.0)
+        sys1 = dyn.step(s.params, s.sys, a)
+        R = so3.quat_to_rot(sys1.quat)
+
+        # Task.
+        trav, dist, theta = traversal(cfg, s.sys.x_q, sys1.x_q, R, s.wp_pos[0], s.wp_rot[0])
+        z_lB = jnp.dot(R[:, 2], sys1.x_l - sys1.x_q)
+        finite = _finite(sys1)
+        q_out = outside_workspace(sys1.x_q, self._lo, self._hi)
+        l_out = outside_workspace(sys1.x_l, self._lo, self._hi)
+        crashed = q_out | l_out | ~finite
+        terms = {
+            "reward/target": reward_target(cfg, trav, dist, theta),
+            "reward/safe": reward_safe(cfg, z_lB),
+            "reward/crash": reward_crash(cfg, crashed),
+            "reward/smooth": reward_smooth(cfg, a, s.prev_action),
+        }
+        reward = terms["reward/target"] + terms["reward/safe"] + terms["reward/crash"] + terms["reward/smooth"]
+
+        # Waypoint queue.
+        n1 = s.n_traversed + trav.astype(jnp.int32)
+        if self.track_mode:
+            n_wp = s.track.pos.shape[0]
+            i, j = jnp.minimum(n1, n_wp - 1), jnp.minimum(n1 + 1, n_wp - 1)
+            wp_pos = jnp.stack([s.track.pos[i], s.track.pos[j]])
+            wp_rot = jnp.stack([s.track.rot[i], s.track.rot[j]])
+            completed = trav & (n1 >= n_wp)
+        else:
+            wp_pos, wp_rot = self._resample(trav, (s.rng, s.n_traversed, s.wp_pos, s.wp_rot), (s.wp_pos, s.wp_rot))
+            completed = jnp.zeros((), bool)
+
+        # Episode end.
+        t1 = s.t + 1
+        terminated = crashed | completed
+        truncated = (t1 >= s.t_limit) & ~terminated
+        done = terminated | truncated
+        s1 = s.replace(sys=sys1, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=n1, prev_action=a, t=t1)
+        obs1 = observation(cfg, s1)
+        s_out, obs_out = self._auto_reset(done, (s.rng, s.track), (s1, obs1))
+
+        inv = s.wp_rot[0][2, 2] < 0.0
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        lo, hi = self._lo, self._hi
+        metrics = {k: f32(v) for k, v in terms.items()}
+        metrics.update({
+            "traversals": f32(trav),
+            "inverted_traversals": f32(trav & inv),
+            "traversal_dist": jnp.where(trav, dist, 0.0),
+            "traversal_att_err_deg": jnp.where(trav, jnp.rad2deg(theta), 0.0),
+            "payload_above_rotor_time": f32(z_lB > 0.0) * self.dt,
+            "cable_slack_time": f32(~sys1.taut) * self.dt,
+            "speed_per_step": jnp.sqrt(jnp.sum(sys1.v_q ** 2)),
+            "crash": f32(crashed),
+            "crash/quad_ground": f32(sys1.x_q[2] < lo[2]),
+            "crash/quad_wall": f32(jnp.any(sys1.x_q[:2] < lo[:2]) | jnp.any(sys1.x_q > hi)),
+            "crash/payload_ground": f32(sys1.x_l[2] < lo[2]),
+            "crash/payload_wall": f32(jnp.any(sys1.x_l[:2] < lo[:2]) | jnp.any(sys1.x_l > hi)),
+            "crash/nonfinite": f32(~finite),
+            "terminated": f32(terminated),
+            "truncated": f32(truncated),
+            "track_completed": f32(completed),
+            "completion_time": jnp.where(completed, f32(t1) * self.dt, 0.0),
+        })
+        info = dict(state.info)
+        info.update(
+            truncation=f32(truncated), time_out=f32(truncated), final_obs=obs1, steps=f32(t1),
+        )
+        return state.replace(pipeline_state=s_out, obs=obs_out, reward=f32(reward), done=f32(done),
+                             metrics=metrics, info=info)
+
+    # -- internals ------------------------------------------------------------
+
+    def _initial_state(self, s: AsterState, obs: jax.Array) -> brax_base.State:
+        zero = jnp.zeros((), jnp.float32)
+        metrics = {k: zero for k in self.metric_names()}
+        info = {"truncation": zero, "time_out": zero, "final_obs": obs, "steps": zero}
+        return brax_base.State(pipeline_state=s, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
+
+    @staticmethod
+    def metric_names() -> tuple:
+        return (
+            "reward/target", "reward/safe", "reward/crash", "reward/smooth", "traversals",
+            "inverted_traversals", "traversal_dist", "traversal_att_err_deg", "payload_above_rotor_time",
+            "cable_slack_time", "speed_per_step", "crash", "crash/quad_ground", "crash/quad_wall",
+            "crash/payload_ground", "crash/payload_wall", "crash/nonfinite", "terminated", "truncated",
+            "track_completed", "completion_time",
+        )
+
+    def _fresh_operand(self, operand):
+        rng, track = operand
+        return self._fresh(rng, track)
+
+    def _params(self, key) -> DynamicsParams:
+        return dyn.randomize(key, self.nominal, self._spread) if self._spread else self.nominal
+
+    def _fresh(self, rng: jax.Array, track: Optional[tr.TrackArrays]):
+        """(AsterState, obs) of a new episode; consumes this env's key ``rng``."""
+        k_next, k_par, k_seed, k_wp = jax.random.split(rng, 4)
+        params = self._params(k_par)
+        lo, hi = jnp.asarray(self._lo), jnp.asarray(self._hi)
+        if track is not None:
+            n_wp = track.pos.shape[0]
+            j = min(1, n_wp - 1)
+            wp_pos = jnp.stack([track.pos[0], track.pos[j]])
+            wp_rot = jnp.stack([track.rot[0], track.rot[j]])
+            quat = so3.rot_to_quat(so3.rot_z(track.start_yaw))
+            hover = dyn.make_state(params, track.start_pos, quat=quat)
+            hover_a = dyn.command_to_action(params, dyn.hover_thrust(params), jnp.zeros(3))
+            if self.cfg.hdss.hdss_fraction > 0.0:
+                seed = hdss.seed_state(k_seed, params, wp_pos[0], wp_rot[0], self.cfg.hdss, lo, hi)
+                use = jnp.asarray(track.start_hdss, bool)
+                sys = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), seed.state, hover)
+                a_prev = jnp.where(use, seed.action, hover_a)
+            else:  # a config without HDSS (hdss_fraction == 0) always starts from hover
+                use, sys, a_prev = jnp.zeros((), bool), hover, hover_a
+            is_hdss = use
+            t_limit = jnp.maximum(jnp.round(track.time_limit / self.dt), 1).astype(jnp.int32)
+        else:
+            k1, k2, k3, k4 = jax.random.split(k_wp, 4)
+            sp = self.sampler
+            p1, r1 = tr.sample_first_waypoint(k1, sp)
+            p2, r2 = tr.sample_next_waypoint(k2, p1, sp)
+            seed = hdss.composite_seed(k_seed, params, p1, r1, self.cfg.hdss, lo, hi)
+            # A hover seed: the queue is drawn relative to the hover position instead.
+            h1, hr1 = tr.sample_next_waypoint(k3, seed.state.x_q, sp)
+            h2, hr2 = tr.sample_next_waypoint(k4, h1, sp)
+            use = seed.is_hdss
+            wp_pos = jnp.where(use, jnp.stack([p1, p2]), jnp.stack([h1, h2]))
+            wp_rot = jnp.where(use, jnp.stack([r1, r2]), jnp.stack([hr1, hr2]))
+            sys = seed.state
+            a_prev = seed.action
+            is_hdss = jnp.asarray(use, bool)
+            t_limit = jnp.asarray(self.episode_steps, jnp.int32)
+        s = AsterState(
+            sys=sys, params=params, wp_pos=wp_pos.astype(jnp.float32), wp_rot=wp_rot.astype(jnp.float32),
+            n_traversed=jnp.zeros((), jnp.int32), prev_action=jnp.clip(a_prev, -1.0, 1.0).astype(jnp.float32),
+            t=jnp.zeros((), jnp.int32), t_limit=t_limit, rng=k_next, is_hdss=is_hdss, track=track,
+        )
+        return s, observation(self.cfg, s)
+
+    def _resample_queue(self, operand):
+        """Training queue after a traversal: [next, a fresh waypoint after next]."""
+        rng, n, wp_pos, wp_rot = operand
+        key = jax.random.fold_in(jax.random.fold_in(rng, 0x5EED), n)
+        p, r = tr.sample_next_waypoint(key, wp_pos[1], self.sampler)
+        return jnp.stack([wp_pos[1], p]), jnp.stack([wp_rot[1], r])
+
+
+# ----------------------------------------------------------------------------- brax training
+
+
+class EpisodeStatsWrapper(brax_base.Wrapper):
+    """Batched episode bookkeeping that brax's PPO reads (``info["episode_metrics"]``,
+    ``info["episode_done"]``), like brax's EpisodeWrapper but WITHOUT its time limit and
+    without AutoResetWrapper: the AsterEnv ends and resets episodes itself."""
+
+    def reset(self, rng: jax.Array) -> brax_base.State:
+        state = self.env.reset(rng)
+        zeros = jnp.zeros_like(state.reward)
+        ep = {"sum_reward": zeros, "length": zeros}
+        ep.update({k: zeros for k in state.metrics})
+        state.info["episode_metrics"] = ep
+        state.info["episode_done"] = zeros
+        return state
+
+    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+        prev_done = state.info["episode_done"]
+        ep_prev = state.info["episode_metrics"]
+        nstate = self.env.step(state, action)
+        keep = 1.0 - prev_done
+        ep = {"sum_reward": ep_prev["sum_reward"] * keep + nstate.reward, "length": ep_prev["length"] * keep + 1.0}
+        for k, v in nstate.metrics.items():
+            ep[k] = ep_prev[k] * keep + v
+        info = dict(nstate.info)
+        info.update(episode_metrics=ep, episode_done=nstate.done)
+        return nstate.replace(info=info)
+
+
+def wrap_for_brax_training(env: AsterEnv, episode_length: int = 1000, action_repeat: int = 1,
+                           randomization_fn=None) -> brax_base.Wrapper:
+    """``wrap_env_fn`` for ``brax.training.agents.ppo.train``: vmap + episode statistics.
+
+    ``episode_length`` is brax's evaluation horizon only; the env's own time limit
+    (``EnvConfig.episode_length_s``) ends training episodes. Domain randomisation is built
+    into the env, so ``randomization_fn`` must be None; ``action_repeat`` must be 1.
+    """
+    del episode_length
+    if action_repeat != 1:
+        raise ValueError("AsterEnv runs at the 100 Hz control rate: action_repeat must be 1")
+    if randomization_fn is not None:
+        raise ValueError("AsterEnv randomises m_l and l itself (EnvConfig.randomize); pass randomization_fn=None")
+    return EpisodeStatsWrapper(brax_training.VmapWrapper(env))

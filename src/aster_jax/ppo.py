@@ -1,0 +1,381 @@
+"""PPO in the Brax/PureJaxRL style: the whole training iteration is one compiled program.
+
+Owns the PPO algorithm: rollout (``lax.scan`` over the vmapped env), GAE with truncation
+bootstrapping, the clipped-surrogate loss, and epochs x minibatches of optax updates. It must
+not know about the ASTER task, files, the CLI or progress reporting (see ``train.py``).
+
+Usage::
+
+    train = make_train(config, env)                      # pure: key -> (TrainState, metrics)
+    state, metrics = jax.jit(jax.vmap(train))(keys)      # several seeds at once
+
+    trainer = Trainer(config, env, mesh=data_mesh())     # host-driven, data-parallel
+    state = trainer.init(key)
+    state, metrics = trainer.run(state, n)               # n iterations per compiled call
+
+Env contract (docs/CONTRACTS.md): unbatched brax ``Env``; ``step`` auto-resets; on the step
+where an episode ends ``done == 1``, ``info["truncation"] == 1`` iff it ended by the time
+limit, ``info["final_obs"]`` is the observation reached before the reset. GAE bootstraps
+from ``V(final_obs)`` on truncated steps and from 0 on terminated ones.
+
+Data parallelism: the env batch (axis 0 of every env-state leaf, axis 1 of rollout data)
+is sharded over the mesh axis ``"data"``; parameters are replicated. The code is written for
+the global batch, so XLA inserts the gradient all-reduce (the mean over a sharded
+minibatch) itself; the same program runs on one CPU, on several GPUs, or on several hosts
+after ``jax.distributed.initialize()``. Random draws use the partitionable threefry, so the
+result does not depend on the number of devices (up to float summation order).
+
+Shapes: ``T = unroll_length``, ``B = num_envs``, ``N = T * B``, ``M = num_minibatches``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from brax.envs.base import Env
+from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from aster_jax.networks import NetworkConfig, Networks, PolicyParams, gaussian_entropy, make_networks
+
+DATA_AXIS = "data"
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (defaults: the paper's scale on a GPU; see train.py presets)."""
+
+    num_envs: int = 8192  # B, parallel environments (paper: 8,192)
+    unroll_length: int = 32  # T, env steps per environment per iteration
+    num_minibatches: int = 16  # M, minibatches per epoch (N / M samples each)
+    num_epochs: int = 4  # passes over the rollout per iteration
+    total_env_steps: int = 410_000_000  # paper: 4.1e8
+    learning_rate: float = 3e-4  # adam
+    max_grad_norm: float = 1.0  # optax.clip_by_global_norm
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2  # surrogate clipping
+    value_coef: float = 0.5
+    entropy_coef: float = 1e-3  # entropy of the pre-tanh Gaussian
+    reward_scaling: float = 1.0  # rewards are multiplied by this in GAE
+    normalize_advantage: bool = True  # per minibatch
+    network: NetworkConfig = NetworkConfig()
+
+    def __post_init__(self):
+        for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs", "total_env_steps"):
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if (self.num_envs * self.unroll_length) % self.num_minibatches:
+            raise ValueError(f"num_envs * unroll_length = {self.num_envs * self.unroll_length} must be "
+                             f"divisible by num_minibatches = {self.num_minibatches}")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError("gamma and gae_lambda must lie in [0, 1]")
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.num_envs * self.unroll_length
+
+    @property
+    def num_iterations(self) -> int:
+        return max(1, math.ceil(self.total_env_steps / self.steps_per_iteration))
+
+
+# ----------------------------------------------------------------------------- data
+@struct.dataclass
+class Transition:
+    """One rollout, time-major."""
+
+    obs: jax.Array  # (T, B, obs_size) observation the action was taken in
+    raw_action: jax.Array  # (T, B, act_size) pre-tanh sample u; the env got tanh(u)
+    log_prob: jax.Array  # (T, B) log pi(u | obs) at collection time
+    reward: jax.Array  # (T, B)
+    done: jax.Array  # (T, B) 1 where the episode ended at this step
+    truncation: jax.Array  # (T, B) 1 where it ended by the time limit
+    final_obs: jax.Array  # (T, B, obs_size) observation reached before any reset
+
+
+@struct.dataclass
+class Batch:
+    """Training samples (any leading shape)."""
+
+    obs: jax.Array  # (..., obs_size)
+    raw_action: jax.Array  # (..., act_size)
+    log_prob: jax.Array  # (...)
+    advantage: jax.Array  # (...)
+    target: jax.Array  # (...) value target (advantage + value)
+
+
+@struct.dataclass
+class EpisodeStats:
+    """Running per-environment sums over the current episode."""
+
+    ret: jax.Array  # (B,) undiscounted return so far
+    length: jax.Array  # (B,) steps so far
+    metrics: dict[str, jax.Array]  # each (B,): sum of the env's state.metrics[k] so far
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a run needs to continue; saved whole in checkpoints."""
+
+    params: PolicyParams
+    opt_state: Any
+    env_state: Any  # brax State, every leaf (B, ...)
+    episodes: EpisodeStats
+    key: jax.Array  # (2,) uint32
+    iteration: jax.Array  # () int32, completed iterations
+
+
+# ----------------------------------------------------------------------------- GAE and loss
+def compute_gae(reward: jax.Array, value: jax.Array, next_value: jax.Array, done: jax.Array,
+                truncation: jax.Array, gamma: float, gae_lambda: float) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation over a time-major rollout.
+
+    Args (all ``(T, B)``): ``reward[t]`` of the transition taken at ``t``; ``value[t] = V(obs_t)``;
+    ``next_value[t] = V(final_obs_t)`` (the state reached, before any reset); ``done[t]``,
+    ``truncation[t]`` as in the env contract.
+    Bootstraps ``next_value`` unless the step terminated (done and not truncated); never
+    carries the advantage across an episode boundary (done).
+    Returns ``(advantage, target)``, both ``(T, B)``, ``target = advantage + value``.
+    """
+    terminated = done * (1.0 - truncation)
+    delta = reward + gamma * next_value * (1.0 - terminated) - value
+
+    def backward(adv_next, x):
+        delta_t, done_t = x
+        adv = delta_t + gamma * gae_lambda * (1.0 - done_t) * adv_next
+        return adv, adv
+
+    _, advantage = jax.lax.scan(backward, jnp.zeros_like(value[0]), (delta, done), reverse=True)
+    return advantage, advantage + value
+
+
+def ppo_loss(networks: Networks, params: PolicyParams, batch: Batch, config: PPOConfig
+             ) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Clipped-surrogate PPO loss on a minibatch ``(n,)``. Returns ``(loss, metrics)``."""
+    dist_params = networks.dist_params(params, batch.obs)
+    log_prob = networks.dist.log_prob(dist_params, batch.raw_action)
+    log_ratio = log_prob - batch.log_prob
+    ratio = jnp.exp(log_ratio)
+    adv = batch.advantage
+    if config.normalize_advantage:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - config.clip_eps, 1.0 + config.clip_eps) * adv)
+    policy_loss = -surrogate.mean()
+    value = networks.value(params, batch.obs)
+    value_loss = 0.5 * jnp.mean(jnp.square(value - batch.target))
+    entropy = gaussian_entropy(networks.dist, dist_params).mean()
+    loss = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
+    metrics = {
+        "loss/total": loss,
+        "loss/policy": policy_loss,
+        "loss/value": value_loss,
+        "loss/entropy": entropy,
+        "loss/approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
+        "loss/clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > config.clip_eps).astype(jnp.float32)),
+    }
+    return loss, metrics
+
+
+# ----------------------------------------------------------------------------- trainer
+def _weights(params: PolicyParams) -> dict:
+    """The trained part of the parameters (the observation statistics are not)."""
+    return {"policy": params.policy, "value": params.value}
+
+
+def _with_weights(params: PolicyParams, weights: dict) -> PolicyParams:
+    return params.replace(policy=weights["policy"], value=weights["value"])
+
+
+def data_mesh(devices=None) -> Mesh:
+    """A 1-D mesh over all (global) devices; the env batch is split along it."""
+    devices = jax.devices() if devices is None else devices
+    return Mesh(list(devices), (DATA_AXIS,))
+
+
+class Trainer:
+    """Builds the compiled PPO program for one config and env (see module docstring)."""
+
+    def __init__(self, config: PPOConfig, env: Env, mesh: Mesh | None = None):
+        if env.observation_size != config.network.observation_size or env.action_size != config.network.action_size:
+            config = dataclasses.replace(config, network=dataclasses.replace(
+                config.network, observation_size=int(env.observation_size), action_size=int(env.action_size)))
+        if mesh is not None and config.num_envs % mesh.size:
+            raise ValueError(f"num_envs = {config.num_envs} must be divisible by the {mesh.size} devices")
+        if mesh is not None and (config.steps_per_iteration // config.num_minibatches) % mesh.size:
+            raise ValueError("the minibatch size must be divisible by the number of devices")
+        self.config = config
+        self.env = env
+        self.mesh = mesh
+        self.networks = make_networks(config.network)
+        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm),
+                                     optax.adam(config.learning_rate, eps=1e-5))
+        self._reset = jax.vmap(env.reset)
+        self._step = jax.vmap(env.step)
+        self._run_jit: dict[int, Any] = {}
+
+    # -- sharding helpers (no-ops without a mesh, e.g. under vmap over seeds)
+    def _constrain(self, tree, batch_axis: int):
+        if self.mesh is None:
+            return tree
+
+        def f(x):
+            if x.ndim <= batch_axis:
+                return x
+            spec = P(*([None] * batch_axis + [DATA_AXIS]))
+            return jax.lax.with_sharding_constraint(x, NamedSharding(self.mesh, spec))
+
+        return jax.tree_util.tree_map(f, tree)
+
+    def state_shardings(self, state_shape: TrainState):
+        rep = NamedSharding(self.mesh, P())
+        batch = NamedSharding(self.mesh, P(DATA_AXIS))
+        return TrainState(
+            params=jax.tree_util.tree_map(lambda _: rep, state_shape.params),
+            opt_state=jax.tree_util.tree_map(lambda _: rep, state_shape.opt_state),
+            env_state=jax.tree_util.tree_map(lambda x: batch if x.ndim else rep, state_shape.env_state),
+            episodes=jax.tree_util.tree_map(lambda _: batch, state_shape.episodes),
+            key=rep, iteration=rep)
+
+    # -- pure pieces
+    def init(self, key: jax.Array) -> TrainState:
+        """Fresh networks, optimiser and environments from one key (pure)."""
+        key_net, key_env, key_run = jax.random.split(key, 3)
+        params = self.networks.init(key_net)
+        env_state = self._constrain(self._reset(jax.random.split(key_env, self.config.num_envs)), 0)
+        zeros = jnp.zeros((self.config.num_envs,), jnp.float32)
+        episodes = EpisodeStats(ret=zeros, length=zeros,
+                                metrics={k: zeros for k in env_state.metrics})
+        return TrainState(params=params, opt_state=self.optimizer.init(_weights(params)), env_state=env_state,
+                          episodes=self._constrain(episodes, 0), key=key_run,
+                          iteration=jnp.zeros((), jnp.int32))
+
+    def rollout(self, params: PolicyParams, env_state, episodes: EpisodeStats, key: jax.Array):
+        """``unroll_length`` steps of the vmapped env. Returns (env_state, episodes, Transition,
+        episode metrics summed over the episodes that ended, episode count)."""
+        nets = self.networks
+
+        def env_step(carry, key_step):
+            env_state, episodes, finished = carry
+            obs = env_state.obs
+            dist_params = nets.dist_params(params, obs)
+            raw_action = nets.dist.sample_no_postprocessing(dist_params, key_step)
+            log_prob = nets.dist.log_prob(dist_params, raw_action)
+            next_state = self._constrain(self._step(env_state, jnp.tanh(raw_action)), 0)
+            done = next_state.done.astype(jnp.float32)
+            info = next_state.info
+            step_metrics = {k: next_state.metrics[k].astype(jnp.float32) for k in episodes.metrics}
+            running = EpisodeStats(ret=episodes.ret + next_state.reward, length=episodes.length + 1.0,
+                                   metrics={k: episodes.metrics[k] + v for k, v in step_metrics.items()})
+            finished = jax.tree_util.tree_map(lambda f, x: f + jnp.sum(x * done), finished,
+                                              (running.ret, running.length, running.metrics, done))
+            episodes = jax.tree_util.tree_map(lambda x: x * (1.0 - done), running)
+            transition = Transition(obs=obs, raw_action=raw_action, log_prob=log_prob,
+                                    reward=next_state.reward.astype(jnp.float32), done=done,
+                                    truncation=info["truncation"].astype(jnp.float32),
+                                    final_obs=info["final_obs"])
+            return (next_state, episodes, finished), transition
+
+        zero = jnp.zeros((), jnp.float32)
+        finished0 = (zero, zero, {k: zero for k in episodes.metrics}, zero)
+        keys = jax.random.split(key, self.config.unroll_length)
+        (env_state, episodes, finished), data = jax.lax.scan(env_step, (env_state, episodes, finished0), keys)
+        return env_state, episodes, data, finished
+
+    def update(self, params: PolicyParams, opt_state, data: Transition, key: jax.Array):
+        """GAE, then ``num_epochs`` x ``num_minibatches`` optax steps. Returns (params,
+        opt_state, mean loss metrics)."""
+        cfg, nets = self.config, self.networks
+        value = nets.value(params, data.obs)
+        next_value = nets.value(params, data.final_obs)
+        advantage, target = compute_gae(data.reward * cfg.reward_scaling, value, next_value, data.done,
+                                        data.truncation, cfg.gamma, cfg.gae_lambda)
+        batch = Batch(obs=data.obs, raw_action=data.raw_action, log_prob=data.log_prob,
+                      advantage=advantage, target=target)
+        n = cfg.steps_per_iteration
+        batch = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), batch)
+        grad_fn = jax.grad(lambda w, b: ppo_loss(nets, _with_weights(params, w), b, cfg), has_aux=True)
+
+        def minibatch_step(carry, minibatch: Batch):
+            weights, opt_state = carry
+            grads, metrics = grad_fn(weights, minibatch)
+            metrics["loss/grad_norm"] = optax.tree.norm(grads)
+            updates, opt_state = self.optimizer.update(grads, opt_state, weights)
+            return (optax.apply_updates(weights, updates), opt_state), metrics
+
+        def epoch_step(carry, key_perm):
+            perm = jax.random.permutation(key_perm, n)
+            minibatches = jax.tree_util.tree_map(
+                lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]), batch)
+            minibatches = self._constrain(minibatches, 1)
+            return jax.lax.scan(minibatch_step, carry, minibatches)
+
+        (weights, opt_state), metrics = jax.lax.scan(epoch_step, (_weights(params), opt_state),
+                                                     jax.random.split(key, cfg.num_epochs))
+        return _with_weights(params, weights), opt_state, jax.tree_util.tree_map(jnp.mean, metrics)
+
+    def iteration_step(self, state: TrainState, _=None) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One PPO iteration: rollout, GAE, update. Pure."""
+        key, key_rollout, key_update = jax.random.split(state.key, 3)
+        env_state, episodes, data, finished = self.rollout(state.params, state.env_state, state.episodes,
+                                                           key_rollout)
+        params, opt_state, metrics = self.update(state.params, state.opt_state, data, key_update)
+        params = self.networks.update_obs_stats(params, data.obs.reshape((-1, data.obs.shape[-1])))
+        ret_sum, len_sum, metric_sums, count = finished
+        safe = jnp.maximum(count, 1.0)
+        metrics.update({
+            "episode/count": count,
+            "episode/return": ret_sum / safe,
+            "episode/length": len_sum / safe,
+            **{f"episode/{k}": v / safe for k, v in metric_sums.items()},
+            "rollout/reward": data.reward.mean(),
+            "episode/truncated": data.truncation.sum() / safe,  # fraction ended by the time limit
+        })
+        new_state = TrainState(params=params, opt_state=opt_state, env_state=env_state, episodes=episodes,
+                               key=key, iteration=state.iteration + 1)
+        return new_state, metrics
+
+    def run_pure(self, state: TrainState, num_iterations: int) -> tuple[TrainState, dict[str, jax.Array]]:
+        """``num_iterations`` iterations in one ``lax.scan``; metrics stacked ``(num_iterations,)``."""
+        return jax.lax.scan(self.iteration_step, state, None, length=num_iterations)
+
+    # -- host-facing compiled calls
+    def init_sharded(self, key: jax.Array) -> TrainState:
+        """``init`` compiled with the env batch placed across the mesh."""
+        if self.mesh is None:
+            return jax.jit(self.init)(key)
+        shardings = self.state_shardings(jax.eval_shape(self.init, key))
+        return jax.jit(self.init, out_shardings=shardings)(key)
+
+    def compiled_run(self, num_iterations: int):
+        """The jitted ``run_pure`` for a fixed chunk length (cached). The input state is not
+        donated, so it stays valid (and can be checkpointed) if the call is interrupted."""
+        if num_iterations not in self._run_jit:
+            fn = lambda s: self.run_pure(s, num_iterations)  # noqa: E731
+            if self.mesh is None:
+                self._run_jit[num_iterations] = jax.jit(fn)
+            else:
+                key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+                shardings = self.state_shardings(jax.eval_shape(self.init, key))
+                self._run_jit[num_iterations] = jax.jit(fn, in_shardings=(shardings,),
+                                                        out_shardings=(shardings, None))
+        return self._run_jit[num_iterations]
+
+    def run(self, state: TrainState, num_iterations: int) -> tuple[TrainState, dict[str, jax.Array]]:
+        return self.compiled_run(num_iterations)(state)
+
+
+def make_train(config: PPOConfig, env: Env):
+    """Return a pure ``train(key) -> (TrainState, metrics)`` running ``config.num_iterations``
+    iterations; ``metrics[k]`` has shape ``(num_iterations,)``. Vmappable over keys."""
+    trainer = Trainer(config, env, mesh=None)
+
+    def train(key: jax.Array):
+        return trainer.run_pure(trainer.init(key), config.num_iterations)
+
+    return train

@@ -1,0 +1,353 @@
+"""Acceptance tests for aster_jax.env: rewards, traversal, observation, resets, brax PPO.
+
+Numbers are worked out by hand in the comments. Most tests use a hover-only config
+(``hdss_fraction = 0``: no HDSS in the program, fast to compile) with no domain
+randomisation, so scripted states stay exactly as written; the reset, NaN and PPO tests use
+the default composite (HDSS) resets.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from aster_jax import dynamics as dyn
+from aster_jax import hdss, so3
+from aster_jax.env import (
+    OBS_SIZE, AsterEnv, EnvConfig, observation, reward_crash, reward_safe, reward_smooth, reward_target,
+    traversal, wrap_for_brax_training,
+)
+
+CFG = EnvConfig()
+HOVER_CFG = EnvConfig(randomize={}, hdss=hdss.HDSSConfig(hdss_fraction=0.0))
+HOVER_ENV = AsterEnv(HOVER_CFG)
+P = HOVER_CFG.dynamics_params()
+HOVER_ACTION = np.array([2.0 / 3.5 - 1.0, 0.0, 0.0, 0.0], np.float32)  # T = (m_q + m_l) g = T_max / 3.5
+
+reset_1 = jax.jit(HOVER_ENV.reset)
+step_1 = jax.jit(HOVER_ENV.step)
+
+
+def scripted(state, x_q, v_q, rot_B, wp_pos, wp_rot, next_pos=None, next_rot=None, prev_action=HOVER_ACTION):
+    """Replace a reset state's system and waypoints by scripted values."""
+    sys = dyn.make_state(P, x_q, v_q=v_q, quat=so3.rot_to_quat(jnp.asarray(rot_B, jnp.float32)))
+    wp = jnp.stack([jnp.asarray(wp_pos, jnp.float32), jnp.asarray(next_pos if next_pos is not None else wp_pos, jnp.float32)])
+    wr = jnp.stack([jnp.asarray(wp_rot, jnp.float32), jnp.asarray(next_rot if next_rot is not None else wp_rot, jnp.float32)])
+    ps = state.pipeline_state.replace(sys=sys, wp_pos=wp, wp_rot=wr, prev_action=jnp.asarray(prev_action, jnp.float32))
+    return state.replace(pipeline_state=ps)
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def test_config_defaults_are_paper_table_1():
+    c = CFG
+    assert (c.k_q, c.k_v, c.k_l) == ((4.0, 4.0, 3.0), (5.0, 5.0, 5.0), (0.5, 0.5, 0.5))
+    assert (c.sigma_p, c.sigma_theta, c.eps_theta, c.L, c.C) == (3.0, 2.0, 25.0, 0.75, 5.0)
+    assert (c.lambda_1, c.lambda_2, c.lambda_3, c.r_exceed, c.r_bound) == (10.0, 10.0, 1e-4, 3.0, 10.0)
+    assert (c.workspace_lo, c.workspace_hi) == ((-8.0, -8.0, 0.1), (8.0, 8.0, 8.0))
+    assert dict(c.randomize) == {"m_l": 0.2, "l": 0.2}
+    assert c.episode_steps == 1000 and c.hdss.hdss_fraction == 0.9
+
+
+@pytest.mark.parametrize("field, value", [
+    ("L", -1.0), ("eps_theta", 0.0), ("sigma_p", -0.1), ("k_q", (4.0, 0.0, 3.0)), ("p_inverted", 1.5),
+    ("episode_length_s", 0.0), ("workspace_hi", (8.0, 8.0, 0.0)), ("wp_height", (0.5, 9.0)),
+    ("randomize", {"m_l": 1.2}), ("randomize", {"nope": 0.1}), ("dynamics", {"m_x": 1.0}),
+])
+def test_config_refuses_invalid_values_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        CFG.replace(**{field: value})
+
+
+def test_config_refuses_unknown_field_and_accepts_overrides():
+    with pytest.raises(ValueError, match="lambda_9"):
+        CFG.replace(lambda_9=1.0)
+    c = CFG.replace(L=0.5, dynamics={"m_l": 0.05}, randomize={})
+    assert c.L == 0.5 and float(c.dynamics_params().m_l) == pytest.approx(0.05) and c.randomize == ()
+    assert hash(c) == hash(CFG.replace(L=0.5, dynamics={"m_l": 0.05}, randomize={}))
+
+
+def test_config_json_round_trip():
+    import json
+
+    c = CFG.replace(L=0.6, dynamics={"omega_max": [8.0, 8.0, 3.0]}, hdss=hdss.HDSSConfig(n_candidates=2))
+    back = EnvConfig.from_dict(json.loads(json.dumps(c.to_dict())))
+    assert back == c
+
+
+# ----------------------------------------------------------------------------- reward terms
+
+
+def test_reward_target_hand_value():
+    # 10 exp(-3 * 0.2) + 10 exp(-2 * 0.1) + 5 = 5.488116 + 8.187308 + 5 = 18.675424
+    r = reward_target(CFG, jnp.array(True), jnp.float32(0.2), jnp.float32(0.1))
+    assert float(r) == pytest.approx(18.675424, abs=1e-4)
+    assert float(reward_target(CFG, jnp.array(False), jnp.float32(0.2), jnp.float32(0.1))) == 0.0
+
+
+def test_reward_safe_crash_smooth_hand_values():
+    assert float(reward_safe(CFG, jnp.float32(0.01))) == -3.0
+    assert float(reward_safe(CFG, jnp.float32(-0.01))) == 0.0
+    assert float(reward_crash(CFG, jnp.array(True))) == -10.0
+    assert float(reward_crash(CFG, jnp.array(False))) == 0.0
+    # |[0.3, 0.4, 0, 0]| = 0.5 -> -1e-4 * 0.5
+    r = reward_smooth(CFG, jnp.array([0.3, 0.4, 0.0, 0.0]), jnp.zeros(4))
+    assert float(r) == pytest.approx(-5e-5, rel=1e-5)
+
+
+def test_each_reward_term_logged_and_summed_in_step():
+    s = reset_1(jax.random.PRNGKey(0))
+    # Payload above the rotors (inverted quad at rest, payload hanging below in world = above
+    # in the body frame) and a 0.5 action jump: r = -3 - 1e-4 * 0.5.
+    flip = so3.rot_x(jnp.float32(math.pi))
+    s = scripted(s, [0, 0, 2.0], [0, 0, 0], flip, [3.0, 0, 2.0], so3.rot_z(jnp.float32(0.0)),
+                 prev_action=HOVER_ACTION - np.array([0.0, 0.3, 0.4, 0.0], np.float32))
+    out = step_1(s, jnp.asarray(HOVER_ACTION))
+    m = out.metrics
+    assert float(m["reward/safe"]) == -3.0 and float(m["reward/crash"]) == 0.0 and float(m["reward/target"]) == 0.0
+    assert float(m["reward/smooth"]) == pytest.approx(-5e-5, rel=1e-4)
+    assert float(out.reward) == pytest.approx(-3.00005, abs=1e-6)
+    assert float(m["payload_above_rotor_time"]) == pytest.approx(0.01)
+
+
+# ----------------------------------------------------------------------------- traversal
+
+
+def crossing(offset_y=0.0, roll_deg=0.0, backwards=False, inverted_gate=False, yaw_deg=30.0):
+    """One step across a gate at (1, 2, 2) with heading yaw_deg: start 1 cm before the plane
+    moving 2 m/s along x_T (or 1 cm after it moving -x_T), offset_y along y_T, body rolled
+    about x_T by roll_deg relative to the gate frame. Returns the stepped state."""
+    yaw = jnp.float32(math.radians(yaw_deg))
+    gate = so3.rot_z(yaw) @ (so3.rot_x(jnp.float32(math.pi)) if inverted_gate else jnp.eye(3))
+    x_t, y_t = np.asarray(gate[:, 0]), np.asarray(gate[:, 1])
+    wp = np.array([1.0, 2.0, 2.0])
+    sign = -1.0 if backwards else 1.0
+    x_q = wp - sign * 0.01 * x_t + offset_y * y_t
+    rot_B = so3.rot_z(yaw) @ so3.rot_x(jnp.float32(math.radians(roll_deg)))
+    s = scripted(reset_1(jax.random.PRNGKey(1)), x_q, sign * 2.0 * x_t, rot_B, wp, gate,
+                 next_pos=wp + 2.0 * x_t, next_rot=gate)
+    return step_1(s, jnp.asarray(HOVER_ACTION)), s
+
+
+@pytest.mark.parametrize("offset, expected", [(0.0, 1.0), (0.7, 1.0), (0.8, 0.0)])
+def test_traversal_proximity_07_counts_08_does_not(offset, expected):
+    out, _ = crossing(offset_y=offset)
+    assert float(out.metrics["traversals"]) == expected
+
+
+@pytest.mark.parametrize("roll, expected", [(0.0, 1.0), (20.0, 1.0), (30.0, 0.0)])
+def test_traversal_attitude_20deg_counts_30deg_does_not(roll, expected):
+    out, _ = crossing(roll_deg=roll)
+    assert float(out.metrics["traversals"]) == expected
+
+
+def test_traversal_backwards_or_wrong_attitude_does_not_count():
+    out, _ = crossing(backwards=True)
+    assert float(out.metrics["traversals"]) == 0.0
+    out, _ = crossing(inverted_gate=True)  # upright quad through an inverted gate: 180 deg error
+    assert float(out.metrics["traversals"]) == 0.0
+    out, _ = crossing(inverted_gate=True, roll_deg=180.0 - 10.0)  # inverted quad, 10 deg off
+    assert float(out.metrics["traversals"]) == 1.0 and float(out.metrics["inverted_traversals"]) == 1.0
+
+
+def test_traversal_reward_and_queue_advance():
+    out, before = crossing(offset_y=0.7, roll_deg=20.0)
+    x = out.pipeline_state.sys.x_q if not bool(out.done) else None
+    assert x is not None
+    # After the step the quad is ~1 cm past the plane, 0.7 m to the side: |dx| = sqrt(0.7^2 +
+    # 0.01^2) = 0.70007; theta = 20 deg = 0.349066 rad (the rate loop holds zero rates).
+    # r = 10 e^{-3 * 0.70007} + 10 e^{-2 * 0.349066} + 5 = 1.22436 + 4.97538 + 5 = 11.1997
+    assert float(out.metrics["reward/target"]) == pytest.approx(11.1997, abs=2e-3)
+    assert float(out.metrics["traversal_dist"]) == pytest.approx(0.70007, abs=1e-3)
+    assert float(out.metrics["traversal_att_err_deg"]) == pytest.approx(20.0, abs=0.1)
+    # Queue advanced: the old "next" is now current; a new "next" was drawn 0..2.83 m away.
+    ps = out.pipeline_state
+    np.testing.assert_allclose(ps.wp_pos[0], before.pipeline_state.wp_pos[1], atol=1e-6)
+    d = np.linalg.norm(np.asarray(ps.wp_pos[1] - ps.wp_pos[0])[:2])
+    assert d <= 2.0 * math.sqrt(2.0) + 1e-5 and 0.5 <= float(ps.wp_pos[1][2]) <= 3.0
+    assert int(ps.n_traversed) == 1
+
+
+def test_traversal_function_sign_convention():
+    gate = jnp.eye(3)
+    wp = jnp.zeros(3)
+    ok, dist, th = traversal(CFG, jnp.array([-0.01, 0, 0]), jnp.array([0.01, 0, 0]), jnp.eye(3), wp, gate)
+    assert bool(ok) and float(dist) == pytest.approx(0.01) and float(th) == pytest.approx(0.0, abs=1e-3)
+    ok, *_ = traversal(CFG, jnp.array([0.01, 0, 0]), jnp.array([-0.01, 0, 0]), jnp.eye(3), wp, gate)
+    assert not bool(ok)
+
+
+# ----------------------------------------------------------------------------- observation
+
+
+def test_observation_layout_and_scaling():
+    s = reset_1(jax.random.PRNGKey(2))
+    ang = math.radians(20.0)
+    gate = so3.rot_z(jnp.float32(math.pi / 2))  # x_T = +y_W
+    rot_B = gate @ so3.rot_x(jnp.float32(ang))
+    x_q = np.array([1.0, 2.0, 3.0])
+    zl = math.sqrt(0.4**2 - 0.3**2)  # 0.264575: payload on the cable sphere, body (0.3, 0, -0.2646)
+    x_l = x_q + np.asarray(rot_B) @ np.array([0.3, 0.0, -zl])
+    sys = dyn.make_state(P, x_q, x_l=x_l, v_q=[0.5, -1.0, 2.0], quat=so3.rot_to_quat(rot_B))
+    ps = s.pipeline_state.replace(
+        sys=sys, wp_pos=jnp.array([[5.0, 2.0, 3.0], [1.0, 6.0, 6.0]]), wp_rot=jnp.stack([gate, jnp.eye(3)]),
+        prev_action=jnp.array([0.1, 0.2, 0.3, 0.4]))
+    o = np.asarray(observation(HOVER_CFG, ps))
+    assert o.shape == (OBS_SIZE,) == (37,)
+    np.testing.assert_allclose(o[0:3], [4.0 / 4, 0.0, 0.0], atol=1e-6)  # (4, 0, 0) / k_q
+    np.testing.assert_allclose(o[3:6], [0.0, 4.0 / 4, 3.0 / 3], atol=1e-6)  # (0, 4, 3) / k_q
+    np.testing.assert_allclose(o[6:9], [0.1, -0.2, 0.4], atol=1e-6)  # v_q / 5
+    c, sn = math.cos(ang), math.sin(ang)
+    np.testing.assert_allclose(o[9:18], [1, 0, 0, 0, c, -sn, 0, sn, c], atol=1e-5)  # R_B^T = rot_x(20)
+    np.testing.assert_allclose(o[18:21], [0.6, 0.0, -zl / 0.5], atol=1e-5)  # x_l^B / k_l
+    np.testing.assert_allclose(o[21:24], [0.1, -0.2, 0.4], atol=1e-5)  # v_l / k_v (rigid)
+    np.testing.assert_allclose(o[24:33], [0, -1, 0, 1, 0, 0, 0, 0, 1], atol=1e-6)  # R_T^W row-major
+    np.testing.assert_allclose(o[33:37], [0.1, 0.2, 0.3, 0.4], atol=1e-7)
+
+
+# ----------------------------------------------------------------------------- episodes
+
+
+def test_truncation_reports_final_obs_and_fresh_start():
+    env = AsterEnv(HOVER_CFG.replace(episode_length_s=0.05))  # 5 steps
+    step = jax.jit(env.step)
+    s = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    first = np.asarray(s.obs)
+    a = jnp.asarray(HOVER_ACTION)
+    for k in range(4):
+        s = step(s, a)
+        assert float(s.done) == 0.0 and float(s.info["steps"]) == k + 1
+        np.testing.assert_array_equal(s.obs, s.info["final_obs"])
+    pre = s
+    s = step(s, a)
+    assert float(s.done) == 1.0 and float(s.info["truncation"]) == 1.0 and float(s.info["time_out"]) == 1.0
+    assert float(s.info["steps"]) == 5 and float(s.metrics["truncated"]) == 1.0
+    # final_obs: the hovering state reached (moved < 1 mm), obs: a new episode elsewhere.
+    np.testing.assert_allclose(s.info["final_obs"][:9], pre.obs[:9], atol=2e-3)
+    assert np.abs(np.asarray(s.obs) - first).max() > 1e-2
+    assert int(s.pipeline_state.t) == 0
+    s = step(s, a)
+    assert float(s.info["steps"]) == 1 and float(s.done) == 0.0
+
+
+def test_crash_terminates_without_truncation():
+    s = reset_1(jax.random.PRNGKey(4))
+    # Quad 1 cm above the floor (z_min 0.1), payload hanging below it already outside:
+    s = scripted(s, [0, 0, 0.45], [0, 0, -3.0], jnp.eye(3), [3.0, 0, 2.0], jnp.eye(3))
+    out = step_1(s, jnp.asarray(HOVER_ACTION))
+    assert float(out.done) == 1.0 and float(out.info["truncation"]) == 0.0
+    assert float(out.metrics["reward/crash"]) == -10.0 and float(out.metrics["crash/payload_ground"]) == 1.0
+    assert float(out.metrics["crash/quad_ground"]) == 0.0
+
+
+def test_successive_resets_of_one_env_differ_with_hdss():
+    env = AsterEnv(CFG.replace(episode_length_s=0.02))  # 2 steps: reset every other step
+    step = jax.jit(env.step)
+    s = jax.jit(env.reset)(jax.random.PRNGKey(5))
+    starts, hdss_flags = [np.asarray(s.obs)], [bool(s.pipeline_state.is_hdss)]
+    for _ in range(12):
+        s = step(s, jnp.zeros(4))
+        if float(s.done):
+            starts.append(np.asarray(s.obs))
+            hdss_flags.append(bool(s.pipeline_state.is_hdss))
+    assert len(starts) >= 7
+    for i in range(len(starts)):
+        for j in range(i):
+            assert np.abs(starts[i] - starts[j]).max() > 1e-2, (i, j)
+    assert any(hdss_flags)  # 90 % HDSS: 7 hover starts in a row would have p = 1e-7
+
+
+def test_vmapped_sparse_reset_equals_per_env_reset():
+    env = AsterEnv(HOVER_CFG.replace(episode_length_s=0.03, p_inverted=0.5))
+    n, T = 8, 10
+    keys = jax.random.split(jax.random.PRNGKey(6), n)
+    acts = jax.random.uniform(jax.random.PRNGKey(7), (T, n, 4), minval=-1, maxval=1)
+
+    def rollout(key, actions):  # one env, unbatched: the lax.cond reset path
+        def body(s, a):
+            s = env.step(s, a)
+            return s, (s.obs, s.reward, s.done)
+        return jax.lax.scan(body, env.reset(key), actions)[1]
+
+    one = jax.jit(rollout)
+    batched = jax.jit(jax.vmap(rollout, in_axes=(0, 1), out_axes=1))(keys, acts)  # sparse path
+    for i in range(n):
+        o, r, d = one(keys[i], acts[:, i])
+        np.testing.assert_allclose(batched[0][:, i], o, atol=1e-5)
+        np.testing.assert_allclose(batched[1][:, i], r, atol=1e-5)
+        np.testing.assert_array_equal(batched[2][:, i], d)
+    assert float(batched[2].sum()) >= n * 3  # every env reset at least 3 times
+
+
+def test_nested_vmap_equals_flat_vmap():
+    env = AsterEnv(HOVER_CFG.replace(episode_length_s=0.02))
+    keys = jax.random.split(jax.random.PRNGKey(9), 6)
+    acts = jax.random.uniform(jax.random.PRNGKey(10), (3, 6, 4), minval=-1, maxval=1)
+
+    def run(step, reset, k, a):
+        def body(s, a_t):
+            s = step(s, a_t)
+            return s, s.done
+        s, dones = jax.lax.scan(body, reset(k), a)
+        return s.obs, dones.sum(0)
+
+    flat = jax.jit(lambda k, a: run(jax.vmap(env.step), jax.vmap(env.reset), k, a))(keys, acts)
+    nested = jax.jit(lambda k, a: run(jax.vmap(jax.vmap(env.step)), jax.vmap(jax.vmap(env.reset)), k, a))(
+        keys.reshape(2, 3, -1), acts.reshape(3, 2, 3, 4))
+    np.testing.assert_allclose(nested[0].reshape(6, -1), flat[0], atol=1e-5)
+    np.testing.assert_array_equal(nested[1].reshape(6), flat[1])
+    assert float(flat[1].sum()) == 6.0  # every env ended once (time limit at step 2)
+
+
+@pytest.mark.slow
+def test_no_nan_over_a_million_random_steps():
+    env = AsterEnv(CFG)
+    n_env, T = 4096, 250
+
+    @jax.jit
+    def run(key):
+        k_reset, k_act = jax.random.split(key)
+        s = jax.vmap(env.reset)(jax.random.split(k_reset, n_env))
+
+        def body(s, k):
+            a = jax.random.uniform(k, (n_env, 4), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a)
+            bad = ~jnp.isfinite(s.obs).all() | ~jnp.isfinite(s.reward).all() | ~jnp.isfinite(s.info["final_obs"]).all()
+            return s, (bad, s.done.sum(), s.metrics["crash/nonfinite"].sum())
+
+        return jax.lax.scan(body, s, jax.random.split(k_act, T))[1]
+
+    bad, dones, nonfinite = run(jax.random.PRNGKey(8))
+    assert not bool(bad.any())
+    assert float(nonfinite.sum()) == 0.0
+    assert float(dones.sum()) > 1000  # resets really happened (random actions crash)
+
+
+# ----------------------------------------------------------------------------- brax PPO
+
+
+@pytest.mark.slow
+def test_brax_ppo_train_runs_on_the_env():
+    from brax.training.agents.ppo import train as brax_ppo
+
+    # Hover-only resets keep the compile short (the same PPO run with the default HDSS resets
+    # passes too, but compiles HDSS into four programs: ~4 min on a loaded 2-core machine).
+    env = AsterEnv(HOVER_CFG.replace(episode_length_s=1.0))
+    progress = []
+    make_policy, params, metrics = brax_ppo.train(
+        environment=env, num_timesteps=4096, episode_length=100, wrap_env_fn=wrap_for_brax_training,
+        num_envs=32, batch_size=32, num_minibatches=4, unroll_length=16, num_updates_per_batch=1,
+        num_evals=2, num_eval_envs=32, learning_rate=3e-4, entropy_cost=1e-3, discounting=0.99, seed=0,
+        normalize_observations=True, progress_fn=lambda step, m: progress.append((step, m)),
+    )
+    assert progress and progress[-1][0] >= 4096
+    final = progress[-1][1]
+    assert np.isfinite(final["eval/episode_reward"])
+    assert "eval/episode_reward/target" in final and "eval/episode_traversals" in final
+    policy = make_policy(params, deterministic=True)
+    s = env.reset(jax.random.PRNGKey(0))
+    a, _ = policy(s.obs[None], jax.random.PRNGKey(1))
+    assert a.shape == (1, 4) and np.all(np.abs(np.asarray(a)) <= 1.0)

@@ -1,0 +1,158 @@
+"""PPO checks (aster_jax.ppo): GAE against a plain loop, the loss against a hand calculation,
+learning on the point-mass task, purity under vmap, determinism, and 1-vs-2-device equality."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from aster_jax import ppo
+from aster_jax import train as train_lib
+from aster_jax.networks import NetworkConfig, make_networks
+
+
+def gae_python_loop(reward, value, next_value, done, truncation, gamma, lam):
+    """CleanRL-style reference, one environment and one step at a time."""
+    T, B = reward.shape
+    adv = np.zeros((T, B))
+    for b in range(B):
+        last = 0.0
+        for t in reversed(range(T)):
+            terminated = done[t, b] and not truncation[t, b]
+            bootstrap = 0.0 if terminated else next_value[t, b]
+            delta = reward[t, b] + gamma * bootstrap - value[t, b]
+            last = delta + gamma * lam * (0.0 if done[t, b] else last)
+            adv[t, b] = last
+    return adv, adv + value
+
+
+def test_gae_equals_python_loop_with_truncation_and_termination():
+    rng = np.random.default_rng(0)
+    T, B = 9, 4
+    reward, value, next_value = (rng.normal(size=(T, B)) for _ in range(3))
+    done = np.zeros((T, B))
+    trunc = np.zeros((T, B))
+    done[2, 0] = 1.0  # terminated
+    done[5, 0] = trunc[5, 0] = 1.0  # truncated
+    done[3, 1] = trunc[3, 1] = 1.0
+    done[8, 2] = 1.0  # terminated at the last step
+    done[8, 3] = trunc[8, 3] = 1.0  # truncated at the last step
+    adv, target = ppo.compute_gae(*(jnp.asarray(x, jnp.float32) for x in (reward, value, next_value, done, trunc)),
+                                  gamma=0.97, gae_lambda=0.9)
+    adv_ref, target_ref = gae_python_loop(reward, value, next_value, done, trunc, 0.97, 0.9)
+    np.testing.assert_allclose(adv, adv_ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(target, target_ref, rtol=1e-5, atol=1e-5)
+    # by hand: a terminated last step has advantage r - V; a truncated one r + gamma V(final) - V
+    assert adv[8, 2] == pytest.approx(reward[8, 2] - value[8, 2], abs=1e-5)
+    assert adv[8, 3] == pytest.approx(reward[8, 3] + 0.97 * next_value[8, 3] - value[8, 3], abs=1e-5)
+
+
+def test_ppo_loss_equals_hand_computation():
+    cfg = ppo.PPOConfig(num_envs=4, unroll_length=1, num_minibatches=1, clip_eps=0.2, value_coef=0.5,
+                        entropy_coef=0.01, normalize_advantage=False,
+                        network=NetworkConfig(observation_size=3, action_size=2, hidden_sizes=(8,)))
+    nets = make_networks(cfg.network)
+    params = nets.init(jax.random.PRNGKey(1))
+    obs = jnp.asarray(np.random.default_rng(1).normal(size=(4, 3)), jnp.float32)
+    u = jnp.asarray([[0.3, -0.2], [1.0, 0.1], [-0.5, 0.4], [0.0, 0.0]], jnp.float32)
+
+    # independent log-density of tanh(u): Gaussian in u minus log|d tanh/du| = log(1 - tanh^2)
+    dist_params = np.asarray(nets.dist_params(params, obs), np.float64)
+    mean, pre_scale = dist_params[:, :2], dist_params[:, 2:]
+    sigma = np.log1p(np.exp(pre_scale)) + 0.001
+    un = np.asarray(u, np.float64)
+    logp = np.sum(-0.5 * ((un - mean) / sigma) ** 2 - np.log(sigma) - 0.5 * np.log(2 * np.pi)
+                  - np.log(1 - np.tanh(un) ** 2), axis=1)
+    ratio = np.array([0.5, 1.0, 1.5, 0.7])
+    adv = np.array([1.0, -1.0, 2.0, -2.0])
+    value = np.asarray(nets.value(params, obs), np.float64)
+    batch = ppo.Batch(obs=obs, raw_action=u, log_prob=jnp.asarray(logp - np.log(ratio), jnp.float32),
+                      advantage=jnp.asarray(adv, jnp.float32),
+                      target=jnp.asarray(value + np.array([1.0, 2.0, 0.0, -1.0]), jnp.float32))
+    loss, m = ppo.ppo_loss(nets, params, batch, cfg)
+
+    # surrogate min(r A, clip(r, 0.8, 1.2) A): 0.5, -1.0, 2.4 (clipped), -1.6 (clipped)
+    policy_loss = -(0.5 - 1.0 + 2.4 - 1.6) / 4
+    value_loss = 0.5 * (1 + 4 + 0 + 1) / 4
+    entropy = np.mean(np.sum(0.5 + 0.5 * np.log(2 * np.pi) + np.log(sigma), axis=1))
+    assert float(m["loss/policy"]) == pytest.approx(policy_loss, abs=1e-5)
+    assert float(m["loss/value"]) == pytest.approx(value_loss, abs=1e-5)
+    assert float(m["loss/entropy"]) == pytest.approx(entropy, abs=1e-5)
+    assert float(loss) == pytest.approx(policy_loss + 0.5 * value_loss - 0.01 * entropy, abs=1e-5)
+    assert float(m["loss/clip_fraction"]) == pytest.approx(0.75)  # 0.5, 1.5, 0.7 lie outside [0.8, 1.2]
+
+
+def _point_mass(**ppo_overrides):
+    cfg = train_lib.preset("point_mass").resolved()
+    return dataclasses.replace(cfg.ppo, **ppo_overrides), cfg.make_env()
+
+
+def test_training_improves_point_mass_return_by_a_clear_margin():
+    cfg, env = _point_mass(learning_rate=1e-3, total_env_steps=64 * 16 * 50)
+    _, metrics = jax.jit(ppo.make_train(cfg, env))(jax.random.PRNGKey(0))
+    ret, count = np.asarray(metrics["episode/return"]), np.asarray(metrics["episode/count"])
+    first = np.sum(ret[:8] * count[:8]) / count[:8].sum()
+    last = np.sum(ret[-8:] * count[-8:]) / count[-8:].sum()
+    # a still point mass scores about 50 exp(-|d|/0.3) ~ 3; reaching the goal quickly ~ 35+
+    assert first < 10.0
+    assert last > 25.0 and last > first + 20.0
+
+
+def test_make_train_is_pure_vmappable_and_deterministic():
+    cfg, env = _point_mass(total_env_steps=64 * 16 * 3)
+    train = ppo.make_train(cfg, env)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    _, m_vmap = jax.jit(jax.vmap(train))(keys)
+    train_jit = jax.jit(train)
+    _, m0 = train_jit(keys[0])
+    _, m0_again = train_jit(keys[0])
+    for k in m0:
+        np.testing.assert_array_equal(m0[k], m0_again[k])  # same seed, same metrics
+        np.testing.assert_allclose(m_vmap[k][0], m0[k], rtol=1e-4, atol=1e-5)
+    assert not np.allclose(m_vmap["loss/value"][0], m_vmap["loss/value"][1])  # seeds differ
+
+
+_TWO_DEVICE_SCRIPT = textwrap.dedent("""
+    import dataclasses, json, jax, numpy as np
+    from aster_jax import ppo, train as train_lib
+    train_lib.enable_compilation_cache()  # $ASTER_JAX_CACHE: the cache conftest uses
+    assert jax.device_count() == 2, jax.devices()
+    cfg = train_lib.preset("point_mass").resolved()
+    pcfg = dataclasses.replace(cfg.ppo, num_envs=32)
+    env = cfg.make_env()
+    out = {}
+    for n in (1, 2):
+        tr = ppo.Trainer(pcfg, env, mesh=ppo.data_mesh(jax.devices()[:n]))
+        state = tr.init_sharded(jax.random.PRNGKey(7))
+        out[f"shards{n}"] = len(state.env_state.obs.sharding.device_set)
+        state, m = tr.run(state, 3)
+        state, m2 = tr.run(state, 3)
+        out[n] = {"metrics": {k: np.asarray(v).tolist() for k, v in m2.items()},
+                  "params": [np.asarray(x).ravel()[:50].tolist() for x in jax.tree_util.tree_leaves(state.params)],
+                  "obs": np.asarray(state.env_state.obs).ravel()[:64].tolist()}
+    print("RESULT" + json.dumps(out))
+""")
+
+
+def test_two_devices_give_the_same_result_as_one():
+    cache = os.environ.get("ASTER_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
+               ASTER_JAX_CACHE=os.path.abspath(cache))
+    proc = subprocess.run([sys.executable, "-c", _TWO_DEVICE_SCRIPT], env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.split("RESULT", 1)[1])
+    assert out["shards1"] == 1 and out["shards2"] == 2  # the env batch really is split
+    one, two = out["1"], out["2"]
+    for k in one["metrics"]:
+        np.testing.assert_allclose(two["metrics"][k], one["metrics"][k], rtol=2e-3, atol=2e-4, err_msg=k)
+    for a, b in zip(one["params"], two["params"]):
+        np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(two["obs"], one["obs"], rtol=1e-3, atol=1e-4)

@@ -1,0 +1,160 @@
+"""Run-level checks (aster_jax.train, ``aster-jax train``): typed overrides, checkpoint and
+policy round-trip, resume equivalence (also after kill -9), one-line errors, the smoke preset."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aster_jax import train as T
+from aster_jax.networks import make_networks
+
+# 8 chunks of 2 iterations of the point-mass task; seconds on a CPU.
+SMALL = ["task=point_mass", "num_envs=32", "unroll_length=8", "num_minibatches=2", "num_epochs=2",
+         "total_env_steps=4096", "iterations_per_call=2", "checkpoint_every=1", "hidden_sizes=32,32"]
+
+
+CACHE = os.environ.get("ASTER_JAX_CACHE", str(Path(__file__).resolve().parents[1] / ".jax_cache"))
+
+
+def _cli(*args, timeout=240, **popen):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", ASTER_JAX_CACHE=CACHE)  # the cache conftest uses
+    return subprocess.run([sys.executable, "-m", "aster_jax.cli", "train", *args], env=env, capture_output=True,
+                          text=True, timeout=timeout, **popen)
+
+
+def _rows(run_dir):
+    with open(Path(run_dir) / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _run(out, **kw):
+    return T.train(T.preset("point_mass"), out, overrides=SMALL, progress=False, tensorboard=False,
+                   cache_dir=CACHE, **kw)
+
+
+def test_overrides_are_typed_and_checked():
+    cfg = T.apply_overrides(T.preset("point_mass"),
+                            ["ppo.num_envs=256", "gamma=0.9", "env.dt=0.05", "normalize_observations=true",
+                             "hidden_sizes=[64,32]"])
+    assert cfg.ppo.num_envs == 256 and isinstance(cfg.ppo.num_envs, int)
+    assert cfg.ppo.gamma == 0.9 and cfg.env.dt == 0.05
+    assert cfg.ppo.network.normalize_observations is True and cfg.ppo.network.hidden_sizes == (64, 32)
+    for bad, message in (["num_envs=abc", "cannot read 'abc' as int"], ["nope=1", "unknown config field 'nope'"],
+                         ["num_envs=0", "num_envs must be positive"], ["num_envs", "must look like name=value"],
+                         ["task=mars", "unknown task 'mars'"]):
+        with pytest.raises(T.TrainError, match=message):
+            T.apply_overrides(T.preset("point_mass"), [bad])
+    # the resolved config survives JSON
+    assert T.config_from_dict(json.loads(json.dumps(T.config_to_dict(cfg)))) == cfg
+
+
+def test_checkpoint_and_policy_round_trip(tmp_path):
+    result = _run(tmp_path / "run")
+    assert result.iterations == 16 and not result.interrupted
+    cfg = T.config_from_dict(json.loads((tmp_path / "run" / "config.json").read_text()))
+    assert cfg.ppo.num_envs == 32 and cfg.task == "point_mass"
+    obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
+    from_run = T.load_policy(tmp_path / "run")
+    from_ckpt = T.load_policy(tmp_path / "run" / "checkpoints" / "16")
+    np.testing.assert_array_equal(from_run(obs), from_ckpt(obs))
+    # rebuilt by hand from the checkpointed TrainState: the same deterministic action tanh(mean)
+    nets = make_networks(from_run.network)
+    mean = np.asarray(nets.dist_params(from_run.params, obs))[:, :2]
+    np.testing.assert_allclose(from_run(obs), np.tanh(mean), rtol=1e-6)
+    assert np.all(np.abs(from_run(obs)) <= 1.0)
+    assert len(_rows(tmp_path / "run")) == 16
+    assert any((tmp_path / "run" / "checkpoints").iterdir())
+
+
+def test_resume_gives_the_same_result_as_an_uninterrupted_run(tmp_path):
+    full = _run(tmp_path / "full")
+    part = _run(tmp_path / "part", max_calls=3)
+    assert part.iterations == 6
+    resumed = T.train(None, resume=tmp_path / "part", progress=False, tensorboard=False, cache_dir=CACHE)
+    assert resumed.iterations == full.iterations == 16
+    a, b = _rows(tmp_path / "full"), _rows(tmp_path / "part")
+    assert [r["iteration"] for r in a] == [r["iteration"] for r in b]
+    for ra, rb in zip(a, b):
+        for k in ra:
+            if k != "wall_s":
+                assert float(ra[k]) == pytest.approx(float(rb[k]), rel=1e-5, abs=1e-6), k
+    obs = np.random.default_rng(1).normal(size=(7, 4)).astype(np.float32)
+    np.testing.assert_allclose(T.load_policy(tmp_path / "part")(obs), T.load_policy(tmp_path / "full")(obs),
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_kill_9_loses_at_most_the_last_chunk_and_resume_matches(tmp_path):
+    run = tmp_path / "killed"
+    args = ["--preset", "point_mass", "--no-progress", "--out", str(run)]
+    for s in SMALL + ["total_env_steps=40960"]:  # 80 chunks, so the kill lands mid-run
+        args += ["--set", s]
+    proc = subprocess.Popen([sys.executable, "-m", "aster_jax.cli", "train", *args],
+                            env=dict(os.environ, JAX_PLATFORMS="cpu", ASTER_JAX_CACHE=CACHE), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(T._checkpoint_steps(run / "checkpoints")) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    steps = T._checkpoint_steps(run / "checkpoints")
+    assert steps and steps[-1] < 160, "the run finished before it could be killed"
+    done = _cli("--resume", str(run), "--no-progress", "--set", "total_env_steps=4096")
+    assert done.returncode == 0, done.stderr[-2000:]
+    reference = _run(tmp_path / "reference")
+    assert reference.iterations == 16
+    rows, ref = _rows(run), _rows(tmp_path / "reference")
+    assert [r["iteration"] for r in rows] == [r["iteration"] for r in ref]
+    assert float(rows[-1]["loss/value"]) == pytest.approx(float(ref[-1]["loss/value"]), rel=1e-5)
+
+
+def test_corrupt_checkpoint_and_bad_override_give_one_line_errors(tmp_path):
+    _run(tmp_path / "run", max_calls=2)
+    config_before = (tmp_path / "run" / "config.json").read_text()
+    bad = _cli("--preset", "point_mass", "--set", "num_envs=many", "--out", str(tmp_path / "other"))
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert bad.stderr.strip().splitlines()[-1].startswith("error: ") and "num_envs" in bad.stderr
+    assert not (tmp_path / "other").exists()
+    clash = _cli("--resume", str(tmp_path / "run"), "--set", "num_envs=64")
+    assert clash.returncode == 2 and "cannot change ppo.num_envs" in clash.stderr
+    exists = _cli("--preset", "point_mass", "--out", str(tmp_path / "run"))
+    assert exists.returncode == 2 and "already holds a run" in exists.stderr
+    # corrupt the latest checkpoint's arrays
+    latest = tmp_path / "run" / "checkpoints" / "4" / "state"
+    for f in latest.rglob("*"):
+        if f.is_file() and f.name not in ("_METADATA", "commit_success.txt"):
+            f.write_bytes(b"garbage")
+    corrupt = _cli("--resume", str(tmp_path / "run"), "--no-progress")
+    assert corrupt.returncode == 2 and "Traceback" not in corrupt.stderr, corrupt.stderr[-2000:]
+    last = corrupt.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: checkpoint") and "corrupt or does not match" in last
+    assert (tmp_path / "run" / "config.json").read_text() == config_before  # nothing lost
+    assert len(_rows(tmp_path / "run")) == 4
+    with pytest.raises(T.TrainError, match="not a run directory"):
+        T.load_policy(tmp_path / "nowhere")
+
+
+def test_smoke_preset_end_to_end_through_the_cli(tmp_path):
+    pytest.importorskip("aster_jax.env")
+    t = time.time()
+    proc = _cli("--preset", "smoke", "--out", str(tmp_path / "smoke"), timeout=170)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert time.time() - t < 170
+    assert "compile_s:" in proc.stdout and "env_steps_per_s:" in proc.stdout
+    run = tmp_path / "smoke"
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["task"] == "aster" and cfg["env"]
+    rows = _rows(run)
+    assert len(rows) == T.preset("smoke").ppo.num_iterations
+    assert all(np.isfinite(float(r["loss/total"])) for r in rows)
+    assert any((run / "tb").iterdir())
+    policy = T.load_policy(run)
+    action = np.asarray(policy(np.zeros((3, 37), np.float32)))
+    assert action.shape == (3, 4) and np.all(np.abs(action) <= 1.0)
