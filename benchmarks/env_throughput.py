@@ -18,7 +18,6 @@ import platform
 import time
 
 import jax
-import jax.numpy as jnp
 
 from aster_jax import hdss
 from aster_jax.env import AsterEnv, EnvConfig

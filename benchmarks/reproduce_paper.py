@@ -35,6 +35,7 @@ import platform
 import shlex
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -272,13 +273,13 @@ def fig5(args) -> list[Path]:
                                title=f"HDSS ablation: {args.seeds} seeds each, {pcfg.total_env_steps:,} env steps per seed "
                                      f"({pcfg.num_envs} envs)")
     tail = max(1, it // 10)
+    warnings.filterwarnings("ignore", message="(Mean of empty slice|Degrees of freedom)", category=RuntimeWarning)
     summary = []
     final = {}
     for name, m in curves.items():
         vals = []
         for k in keys_m:
-            with np.errstate(all="ignore"):
-                per_seed = np.nanmean(m[k][:, -tail:], axis=1)
+            per_seed = np.nanmean(m[k][:, -tail:], axis=1)
             vals.append(per_seed)
         final[name] = vals
         summary.append([name] + [f"{np.nanmean(v):.3f} +- {np.nanstd(v):.3f}" for v in vals])

@@ -69,6 +69,7 @@ def test_constant_velocity_flight_through_three_gates_by_hand():
     np.testing.assert_allclose(stats.gate_att, 0.0, atol=0.05)  # deg, upright == gate frame
     # closest approach: 0.01 m (the pre-step state is 0.01 m before each gate)
     np.testing.assert_allclose(stats.gate_min_dist, 0.01, atol=1e-4)
+    np.testing.assert_allclose(stats.gate_closest_att, 0.0, atol=0.05)
     assert float(stats.speed_sum) / int(stats.steps) == pytest.approx(2.0, abs=1e-4)
     assert float(stats.speed_max) == pytest.approx(2.0, abs=1e-4)
     assert float(stats.above_time) == 0.0 and float(stats.slack_time) == 0.0
@@ -99,7 +100,8 @@ def test_metrics_and_summary_of_an_evaluation():
     assert m["timed_out"] and not m["crashed"] and not m["success"] and m["waypoints_passed"] == 0
     assert m["flight_time_s"] == pytest.approx(0.5)
     assert m["max_speed_mps"] < 1e-3 and m["completion_time_s"] is None
-    assert m["gate_min_dist_m"][0] == pytest.approx(1.5, abs=1e-3)
+    assert m["gate_min_dist_m"][0] == pytest.approx(1.5, abs=1e-3)  # hover start 1.5 m before the gate
+    assert m["gate_closest_att_err_deg"][0] == pytest.approx(0.0, abs=0.05)  # upright, yaw 0, like the gate
     assert res.flights[0].x_q.shape == (50, 3)
     ok = dict(m, success=True, timed_out=False, completion_time_s=6.0, avg_speed_mps=3.0, max_speed_mps=5.0)
     crash = dict(m, timed_out=False, crashed=True, crash_cause="quad_wall+payload_wall")
@@ -183,8 +185,11 @@ def _eval(argv):
 
 def test_eval_cli_on_an_untrained_policy_writes_figure_animation_and_report(untrained_policy, tmp_path, capsys):
     out = tmp_path / "eval"
+    own = tr.named_track("ribbon").to_dict()
+    own["name"] = "my_ribbon"
+    (tmp_path / "mine.json").write_text(json.dumps(own))
     rc = _eval([str(untrained_policy / "policy"), "--track", "ribbon", "--track", "random", "--num-tracks", "3",
-                "--num-waypoints", "3", "--out", str(out), "--animate"])
+                "--num-waypoints", "3", "--track", str(tmp_path / "mine.json"), "--out", str(out), "--animate"])
     text = capsys.readouterr().out
     assert rc == 0
     assert "ribbon" in text and "random (3 tracks" in text and "success" in text
@@ -192,15 +197,17 @@ def test_eval_cli_on_an_untrained_policy_writes_figure_animation_and_report(untr
     assert (out / "ribbon.gif").stat().st_size > 10_000
     assert (out / "random-s0-000_3d.png").exists() and not (out / "random-s0-001_3d.png").exists()
     report = (out / "report.md").read_text()
-    assert "Command:" in report and "ribbon" in report and "attitude error" in report
+    assert "Command:" in report and "ribbon" in report and "attitude error at traversal" in report
     data = json.loads((out / "metrics.json").read_text())
-    assert len(data["tracks"]) == 4 and data["random_summary"]["tracks"] == 3
+    assert len(data["tracks"]) == 5 and data["random_summary"]["tracks"] == 3
+    assert data["tracks"][4]["track"] == "my_ribbon" and (out / "my_ribbon_3d.png").exists()
+    assert data["tracks"][4]["flight_time_s"] == data["tracks"][0]["flight_time_s"]  # the same track, flown the same
     # the untrained policy (action ~ 0: thrust T_max / 2 = 1.75 g) climbs into the ceiling
     assert data["tracks"][0]["crash_cause"] == "quad_wall" and data["tracks"][0]["waypoints_passed"] == 0
     # random tracks take the run's episode length (4 s) as their time limit
     assert ev.random_tracks(1, 3, ev.load_eval_policy(untrained_policy)[1])[0].time_limit_s == 4.0
     lines = (out / "metrics.csv").read_text().splitlines()
-    assert len(lines) == 5 and lines[0].startswith("track,")
+    assert len(lines) == 6 and lines[0].startswith("track,")
 
 
 @pytest.mark.parametrize("case", ["unknown_track", "bad_file", "not_policy", "missing_policy", "bad_scale"])

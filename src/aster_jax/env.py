@@ -62,7 +62,6 @@ termination (not a truncation).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from typing import Any, Mapping, Optional
 

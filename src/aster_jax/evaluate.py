@@ -32,7 +32,8 @@ Metric definitions (per track; ``dt = 0.01`` s, statistics over the steps of the
 * ``success``: every waypoint passed, no crash (the paper's success rate).
 * ``avg_speed_mps`` / ``max_speed_mps``: mean / max of ``|v_q|`` after each step of the flight.
 * ``waypoints_passed``; per gate: ``gate_time_s`` and ``gate_att_err_deg`` (theta_err at
-  its traversal), ``gate_min_dist_m`` (closest approach while it was the current gate).
+  its traversal), ``gate_min_dist_m`` (closest approach while it was the current gate) and
+  ``gate_closest_att_err_deg`` (theta_err there: why a missed gate was missed).
 * ``payload_above_rotor_s``: time with ``z_l^B > 0``; ``cable_slack_s``: time slack.
 * ``crashed`` and ``crash_cause`` (``quad_ground``, ``quad_wall`` (walls or ceiling),
   ``payload_ground``, ``payload_wall``, ``nonfinite``); ``timed_out``.
@@ -59,7 +60,7 @@ from flax import struct
 
 from aster_jax import so3
 from aster_jax import tracks as tr
-from aster_jax.env import AsterEnv, EnvConfig
+from aster_jax.env import AsterEnv, EnvConfig, attitude_error
 
 CRASH_CAUSES = ("quad_ground", "quad_wall", "payload_ground", "payload_wall", "nonfinite")
 TABLE2_TRACKS = ("ribbon", "croissant", "multi_heading")
@@ -182,6 +183,7 @@ class FlightStats:
     gate_time: jax.Array  # (B, N) s, time of each gate's traversal (NaN: not passed)
     gate_att: jax.Array  # (B, N) deg, theta_err at the traversal (NaN: not passed)
     gate_min_dist: jax.Array  # (B, N) m, closest approach while the gate was current
+    gate_closest_att: jax.Array  # (B, N) deg, theta_err at that closest approach
 
 
 @struct.dataclass
@@ -206,7 +208,7 @@ def _init_stats(batch: int, n_wp: int) -> FlightStats:
         crashed=jnp.zeros((batch,), bool), timed_out=jnp.zeros((batch,), bool), cause=f(batch, 5),
         completion_time=nan(batch), speed_sum=f(batch), speed_max=f(batch), above_time=f(batch),
         slack_time=f(batch), ret=f(batch), gate_time=nan(batch, n_wp), gate_att=nan(batch, n_wp),
-        gate_min_dist=jnp.full((batch, n_wp), jnp.inf, jnp.float32),
+        gate_min_dist=jnp.full((batch, n_wp), jnp.inf, jnp.float32), gate_closest_att=nan(batch, n_wp),
     )
 
 
@@ -222,7 +224,11 @@ def _update_stats(stats: FlightStats, s_prev, st1, t: jax.Array, dt: float) -> F
     hit = gate & trav[:, None]
     d_pre = jnp.linalg.norm(s_prev.sys.x_q - s_prev.wp_pos[:, 0], axis=-1)
     d_now = jnp.where(trav, m["traversal_dist"], jnp.inf)
-    near = jnp.minimum(d_pre, d_now)[:, None]
+    att_pre = jnp.rad2deg(jax.vmap(attitude_error)(jax.vmap(so3.quat_to_rot)(s_prev.sys.quat), s_prev.wp_rot[:, 0]))
+    use_now = d_now < d_pre
+    near = jnp.where(use_now, d_now, d_pre)[:, None]
+    near_att = jnp.where(use_now, m["traversal_att_err_deg"], att_pre)[:, None]
+    closer = gate & act[:, None] & (near < stats.gate_min_dist)
     crashed = on("crash")
     completed = on("track_completed")
     speed = m["speed_per_step"]
@@ -244,7 +250,8 @@ def _update_stats(stats: FlightStats, s_prev, st1, t: jax.Array, dt: float) -> F
         ret=stats.ret + actf * st1.reward,
         gate_time=jnp.where(hit, (t + 1).astype(jnp.float32) * dt, stats.gate_time),
         gate_att=jnp.where(hit, m["traversal_att_err_deg"][:, None], stats.gate_att),
-        gate_min_dist=jnp.where(gate & act[:, None], jnp.minimum(stats.gate_min_dist, near), stats.gate_min_dist),
+        gate_min_dist=jnp.where(closer, near, stats.gate_min_dist),
+        gate_closest_att=jnp.where(closer, near_att, stats.gate_closest_att),
     )
 
 
@@ -370,6 +377,7 @@ def _metrics_of(i: int, track: tr.Track, stats: dict, dt: float) -> dict:
         "gate_time_s": [fl(v) for v in stats["gate_time"][i]],
         "gate_att_err_deg": [fl(v) for v in stats["gate_att"][i]],
         "gate_min_dist_m": [fl(v) for v in stats["gate_min_dist"][i]],
+        "gate_closest_att_err_deg": [fl(v) for v in stats["gate_closest_att"][i]],
     }
 
 
@@ -486,6 +494,7 @@ def load_eval_policy(path: str | os.PathLike):
 _COLUMNS = ("track", "n_waypoints", "n_inverted", "waypoints_passed", "success", "crash_cause", "timed_out",
             "completion_time_s", "flight_time_s", "avg_speed_mps", "max_speed_mps", "payload_above_rotor_s",
             "cable_slack_s", "return")
+_GATE_COLUMNS = ("gate_time_s", "gate_att_err_deg", "gate_min_dist_m", "gate_closest_att_err_deg")
 
 
 def _fmt(v, nd=2) -> str:
@@ -510,10 +519,10 @@ def write_csv(path: str | os.PathLike, metrics: Sequence[dict], extra: Optional[
     extra = extra or {}
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(list(extra) + list(_COLUMNS) + ["gate_time_s", "gate_att_err_deg", "gate_min_dist_m"])
+        w.writerow(list(extra) + list(_COLUMNS) + list(_GATE_COLUMNS))
         for m in metrics:
             w.writerow(list(extra.values()) + [m[c] for c in _COLUMNS]
-                       + [" ".join(_fmt(v, 3) for v in m[k]) for k in ("gate_time_s", "gate_att_err_deg", "gate_min_dist_m")])
+                       + [" ".join(_fmt(v, 3) for v in m[k]) for k in _GATE_COLUMNS])
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -532,9 +541,10 @@ def track_report(metrics: Sequence[dict]) -> str:
     if len(metrics) <= 12:
         for m in metrics:
             gates = [[i, "inv" if inv else "up", m["gate_time_s"][i], m["gate_att_err_deg"][i],
-                      m["gate_min_dist_m"][i]] for i, inv in enumerate(m["gate_inverted"])]
+                      m["gate_min_dist_m"][i], m["gate_closest_att_err_deg"][i]] for i, inv in enumerate(m["gate_inverted"])]
             text += f"\n\n{m['track']} gates:\n\n" + markdown_table(
-                ["gate", "type", "passed at s", "attitude error deg", "closest m"], gates)
+                ["gate", "type", "passed at s", "attitude error at traversal deg", "closest approach m",
+                 "attitude error there deg"], gates)
     return text
 
 

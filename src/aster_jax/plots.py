@@ -16,11 +16,13 @@ arrow along their thrust axis z_T (pointing down); upright waypoints are small g
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Mapping, Optional, Sequence
 
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import cm, colors
+from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 PAYLOAD_COLOR = "#e377c2"
@@ -42,6 +44,8 @@ def _equal_aspect(ax, pts):
     ax.set_ylim(mid[1] - span[1] / 2, mid[1] + span[1] / 2)
     ax.set_zlim(mid[2] - span[2] / 2, mid[2] + span[2] / 2)
     ax.set_box_aspect(tuple(span))
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(5))
 
 
 def draw_flight_3d(ax, flight, track, keyframe_dt: float = 0.25, show_upright: bool = True,
@@ -184,7 +188,8 @@ def plot_training_curves(steps: np.ndarray, curves: Mapping[str, Mapping[str, np
             if key not in data:
                 continue
             y = np.asarray(data[key], float)
-            with np.errstate(all="ignore"):
+            with warnings.catch_warnings():  # all-NaN columns: iterations in which no episode ended
+                warnings.simplefilter("ignore", RuntimeWarning)
                 mean, lo, hi = np.nanmean(y, 0), np.nanmin(y, 0), np.nanmax(y, 0)
             line, = ax.plot(steps, mean, label=f"{name} (mean of {y.shape[0]})")
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
