@@ -20,7 +20,7 @@ POLICY is a run directory (``aster-jax train --out RUN``), its ``policy/`` folde
 checkpoint. Every Markdown file starts with the exact command that wrote it.
 
     .venv/bin/python benchmarks/reproduce_paper.py all runs/aster-default
-    .venv/bin/python benchmarks/reproduce_paper.py fig5 --total-env-steps 2000000
+    .venv/bin/python benchmarks/reproduce_paper.py fig5 --total-env-steps 600000
     .venv/bin/python benchmarks/reproduce_paper.py table3 runs/x --quick
 """
 
@@ -76,9 +76,20 @@ def _machine() -> str:
             f"{jax.default_backend()} ({getattr(dev, 'device_kind', dev.platform)})")
 
 
+def _git() -> str:
+    import subprocess
+
+    try:
+        r = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True,
+                           timeout=10)
+        return r.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def _header(title: str, args, policy: str | None) -> list[str]:
     lines = [f"# {title}", "", f"Command: `{_command()}`", "",
-             f"Written {time.strftime('%Y-%m-%d %H:%M:%S %Z')}; machine: {_machine()}."]
+             f"Written {time.strftime('%Y-%m-%d %H:%M:%S %Z')}; code: git {_git()}; machine: {_machine()}."]
     if policy:
         lines.append(f"Policy: `{policy}` (deterministic action tanh(mean); nominal parameters, no domain "
                      f"randomisation unless varied).")
@@ -238,7 +249,7 @@ def fig5(args) -> list[Path]:
     else:
         pcfg = ppo.PPOConfig(num_envs=args.num_envs, unroll_length=args.unroll_length,
                              num_minibatches=args.num_minibatches, num_epochs=args.num_epochs,
-                             total_env_steps=args.total_env_steps or 2_000_000)
+                             total_env_steps=args.total_env_steps or 600_000)
     base = EnvConfig()
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.seeds)
     variants = {"with HDSS": 0.9, "w/o HDSS": 0.0}
@@ -283,10 +294,12 @@ def fig5(args) -> list[Path]:
             vals.append(per_seed)
         final[name] = vals
         summary.append([name] + [f"{np.nanmean(v):.3f} +- {np.nanstd(v):.3f}" for v in vals])
-    ratio = []
+    diff, ratio = [], []
     for j, k in enumerate(keys_m):
         a, b = np.nanmean(final["with HDSS"][j]), np.nanmean(final["w/o HDSS"][j])
-        ratio.append(f"{a / b:.2f}" if b and math.isfinite(a / b) else "-")
+        diff.append(f"{a - b:+.3f}" if math.isfinite(a - b) else "-")
+        # a ratio only means something for positive quantities (returns are negative early on)
+        ratio.append(f"{a / b:.2f}" if a > 0 and b > 1e-3 and math.isfinite(a / b) else ("inf" if a > 0 and b >= 0 else "-"))
     md = _header("Fig. 5: HDSS ablation (training curves)", args, None)
     md += [f"PPO (`ppo.make_train`, `jax.vmap` over {args.seeds} seeds, trained together), the same budget for "
            f"both variants: {pcfg.total_env_steps:,} env steps per seed = {it} iterations x {pcfg.num_envs} envs x "
@@ -296,7 +309,7 @@ def fig5(args) -> list[Path]:
            f"same for both. Episode metrics are averaged over the episodes that ended in an iteration.",
            "", f"Final values (mean over the last {tail} iteration(s) per seed; mean +- std over seeds):", "",
            ev.markdown_table(["variant", "return", "episode length [steps]", "traversals"], summary
-                             + [["ratio with / w/o"] + ratio]), "",
+                             + [["difference (with - w/o)"] + diff, ["ratio (with / w/o, if both > 0)"] + ratio]), "",
            f"Paper: {PAPER_FIG5} (4.1e8 env steps, 8,192 envs, one RTX 5090, 25 min).", "",
            "Wall time: " + "; ".join(f"{n}: compile {a:.1f} s, train {b:.1f} s" for n, (a, b) in timing.items()) + ".",
            "", "Curves: `fig5_ablation.png` (mean line, min..max band over seeds); data: `fig5_ablation.csv`."]
@@ -322,10 +335,11 @@ def main(argv=None) -> int:
         if name in ("fig5", "all"):
             s.add_argument("--seeds", type=int, default=3, help="seeds per variant (default 3)")
             s.add_argument("--total-env-steps", type=int, default=None,
-                           help="env steps per seed (default 2,000,000: CPU-sized; the paper: 4.1e8)")
-            s.add_argument("--num-envs", type=int, default=256)
+                           help="env steps per seed (default 600,000: about 8 min for both variants on 2 CPU "
+                                "cores; the paper: 4.1e8)")
+            s.add_argument("--num-envs", type=int, default=128)
             s.add_argument("--unroll-length", type=int, default=32)
-            s.add_argument("--num-minibatches", type=int, default=8)
+            s.add_argument("--num-minibatches", type=int, default=4)
             s.add_argument("--num-epochs", type=int, default=4)
     args = p.parse_args(argv)
     from aster_jax import train
