@@ -14,7 +14,7 @@ Error budget shared by the tolerances below (all measured, see the comments at e
   2e-4 s) and < 0.04 mm while swinging taut; its overdamped constraint (damping ratio 10) rebounds
   with ~0.2 % of the impact speed (e ~ 0.002 instead of 0), i.e. ~5e-3 m/s.
 * Ours: RATTLE is exact in ballistic flight and second order while taut (refining to 16 or 64
-  substeps changes the translation by < 0.1 mm); the attitude update is first order (see (d)).
+  substeps changes the translation by < 0.1 mm); the attitude update is second order (see (d)).
 * float32 over 480 substeps at ~1 m: ~1e-5 m. Negligible.
 
 Each manoeuvre also runs our model with a wrong physical constant (payload mass, quadrotor
@@ -161,10 +161,10 @@ def test_slack_flight_matches_mujoco():
     assert not ours.taut.any()
     assert np.all(ref["cable_length"] < L - 0.05)
     # Translation tolerance as above (here only MuJoCo's Euler bias acts: ~0.6 mm). Attitude:
-    # our first-order quaternion update (see (d)) errs by |alpha| h t / 2 = 0.56 rad/s^2 *
-    # 2.5 ms * 1.2 s / 2 = 0.84 mrad (measured 0.81 mrad): tolerance 2 mrad. The rates are
-    # exact up to the small gyroscopic term (constant moment, measured 2e-6 rad/s): 3e-3.
-    tol = dict(pos=TOL_POS, vel=TOL_VEL, att=2e-3, omega=3e-3)
+    # our second-order (midpoint) rate and mean-rate quaternion update errs by O(h^2): measured
+    # 0.03 mrad (a first-order update gave 0.81 mrad): tolerance 0.5 mrad. The rates are
+    # exact up to the small gyroscopic term (constant moment, measured 2e-6 rad/s): 3e-4.
+    tol = dict(pos=TOL_POS, vel=TOL_VEL, att=5e-4, omega=3e-4)
     err = _errors(ours, ref)
     assert _within(err, tol), _report("slack", err, tol)
     # Sensitivity: the payload's mass plays no role in slack flight, the quadrotor's does:
@@ -285,13 +285,12 @@ def test_attitude_manoeuvre_matches_mujoco():
     ours = _fly(P, s0, thrust, moment)
     ref = _referee(s0, thrust, moment)
     assert ours.taut.all()
-    # Our rate update is explicit Euler and the quaternion is advanced with the end-of-
-    # substep rate: first order, angle error ~ alpha h t / 2 = 5 rad/s^2 * 2.5 ms * 1.2 s / 2
-    # = 7.5 mrad (measured 4.4 mrad; 0.9 mrad with 16 substeps, so it is discretisation).
-    # Rates: the gyroscopic term ~ w_y w_z (I_z - I_y) / I_x is integrated to first order
-    # too: measured 0.013 rad/s (0.003 with 16 substeps). The 4 mrad tilt error turns the
-    # 3.4 N thrust by 0.015 N, ~0.04 m/s^2 sideways: mm and cm/s after 1.2 s.
-    tol = dict(att=1e-2, omega=3e-2, pos=6e-3, vel=3e-2)
+    # Our rate update is the midpoint rule, the quaternion is advanced with the mean rate of
+    # the substep and the second half-kick uses the end-of-substep thrust axis: second order.
+    # Measured: attitude 0.18 mrad, rates 5.6e-4 rad/s, positions 0.46 mm, velocities 1.2e-3
+    # m/s (a first-order update gave 4.4 mrad, 0.013 rad/s, 2.6 mm). Tolerances ~3-5x those,
+    # positions at the shared MuJoCo budget (2 mm).
+    tol = dict(att=1e-3, omega=3e-3, pos=TOL_POS, vel=5e-3)
     err = _errors(ours, ref)
     assert _within(err, tol), _report("attitude", err, tol)
     # Sensitivity: a roll/pitch inertia 10 % too large is caught.

@@ -1,0 +1,98 @@
+"""Copy a finished training run's policy into the repository with its curves and provenance.
+
+    .venv/bin/python benchmarks/ship_policy.py RUN_DIR [--out results/policy] [--log RUN.log ...]
+
+Writes ``OUT/policy/`` (the policy as ``aster-jax train`` saved it: ``network.json``,
+``versions.json``, orbax ``params``), ``OUT/config.json`` (the resolved training config),
+``OUT/metrics.csv`` (every 10th iteration of the run's metrics), ``OUT/training_curves.png``
+and ``OUT/TRAINING.md`` (command, seed, env-steps, wall time, final metrics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+CURVES = (("episode/return", "episode return"), ("episode/length", "episode length [steps]"),
+          ("episode/traversals", "traversals per episode"), ("episode/crash", "crash fraction of episodes"))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--out", type=Path, default=Path("results/policy"))
+    ap.add_argument("--log", type=Path, nargs="*", default=[], help="training logs (for compile/train time)")
+    ap.add_argument("--command", default="", help="the training command(s), for TRAINING.md")
+    args = ap.parse_args()
+
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(out / "policy", ignore_errors=True)
+    shutil.copytree(args.run / "policy", out / "policy")
+    shutil.copy(args.run / "config.json", out / "config.json")
+    rows = list(csv.DictReader(open(args.run / "metrics.csv")))
+    keep = rows[::10] + ([rows[-1]] if (len(rows) - 1) % 10 else [])
+    with open(out / "metrics.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(keep)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = np.array([float(r["env_steps"]) for r in rows])
+    fig, axes = plt.subplots(1, len(CURVES), figsize=(4.4 * len(CURVES), 3.4))
+    for ax, (key, label) in zip(axes, CURVES):
+        y = np.array([float(r[key]) if r.get(key) not in (None, "", "nan") else np.nan for r in rows])
+        k = max(len(y) // 100, 1)  # moving average over ~1 % of the run
+        smooth = np.convolve(np.nan_to_num(y), np.ones(k) / k, mode="valid")
+        ax.plot(steps, y, color="0.8", lw=0.6)
+        ax.plot(steps[k - 1:], smooth, color="C0")
+        ax.set(xlabel="env steps", title=label)
+    fig.suptitle(f"training curves: {args.run.name}")
+    fig.tight_layout()
+    fig.savefig(out / "training_curves.png", dpi=110)
+    plt.close(fig)
+
+    times = {}
+    for log in args.log:
+        for m in re.finditer(r"compile_s: ([\d.]+)\s+train_s: ([\d.]+)", log.read_text(errors="ignore")):
+            times.setdefault("compile_s", []).append(float(m.group(1)))
+            times.setdefault("train_s", []).append(float(m.group(2)))
+    cfg = json.loads((args.run / "config.json").read_text())
+    last = rows[-50:]
+    lines = [
+        "# Shipped policy",
+        "",
+        f"Training command(s): `{args.command}`" if args.command else "",
+        f"Shipped with: `.venv/bin/python benchmarks/ship_policy.py {args.run} --out {out}`",
+        "",
+        f"- seed {cfg.get('seed')}, {cfg['ppo']['num_envs']} envs x {cfg['ppo']['unroll_length']} steps, "
+        f"{cfg['ppo']['num_minibatches']} minibatches, {cfg['ppo']['num_epochs']} epochs, "
+        f"lr {cfg['ppo']['learning_rate']}",
+        f"- env-steps: {int(float(rows[-1]['env_steps'])):,} in {len(rows)} iterations",
+    ]
+    if times:
+        lines.append(f"- wall time: compile {sum(times['compile_s']):.0f} s + training {sum(times['train_s']):.0f} s "
+                     f"= {(sum(times['compile_s']) + sum(times['train_s'])) / 60:.1f} min "
+                     f"({len(times['train_s'])} invocation(s); 2-core CPU)")
+    lines += ["", "Mean of the last 50 iterations:", "", "| metric | value |", "|---|---|"]
+    for key in ("episode/return", "episode/length", "episode/traversals", "episode/inverted_traversals",
+                "episode/crash", "episode/success"):
+        lines.append(f"| {key} | {np.mean([float(r[key]) for r in last]):.3f} |")
+    lines += ["", "![training curves](training_curves.png)", ""]
+    (out / "TRAINING.md").write_text("\n".join(x for x in lines if x is not None) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
