@@ -198,8 +198,10 @@ def preset(name: str) -> TrainConfig:
         if _on_gpu():
             p = ppo.PPOConfig(num_envs=8192, unroll_length=32, num_minibatches=16, num_epochs=4)
             return TrainConfig(ppo=p, iterations_per_call=10)
-        p = ppo.PPOConfig(num_envs=512, unroll_length=32, num_minibatches=8, num_epochs=4,
-                          total_env_steps=50_000_000)
+        # The recipe of the shipped policy (results/policy/TRAINING.md): 1.2e8 env-steps,
+        # ~22 min on a quiet 2-core CPU; 2 epochs (the update is ~95 % of the FLOPs).
+        p = ppo.PPOConfig(num_envs=512, unroll_length=32, num_minibatches=8, num_epochs=2,
+                          total_env_steps=120_000_000)
         return TrainConfig(ppo=p, iterations_per_call=10)
     if name == "smoke":
         p = ppo.PPOConfig(num_envs=32, unroll_length=16, num_minibatches=4, num_epochs=2,
