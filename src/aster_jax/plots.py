@@ -196,6 +196,11 @@ def plot_training_curves(steps: np.ndarray, curves: Mapping[str, Mapping[str, np
         ax.set_xlabel("env steps per seed")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+    return _finish(fig, axes, path, title)
+
+
+def _finish(fig, axes, path, title):
+    """Legend on the first panel, title, layout; saved (and closed) when ``path`` is given."""
     axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
@@ -226,11 +231,4 @@ def plot_robustness(variations: Sequence[float], ours: Mapping[str, Mapping[str,
         ax.set_xlabel("parameter variation [%]")
         ax.axvspan(-20, 20, color="0.9", zorder=0)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=130, bbox_inches="tight")
-        plt.close(fig)
-    return fig
+    return _finish(fig, axes, path, title)
