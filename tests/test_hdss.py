@@ -245,10 +245,10 @@ def test_seed_state_is_feasible_jit_vmap_safe_and_matches_its_trajectory():
     assert np.all(np.isfinite(seeds.state.x_q)) and np.all(np.abs(seeds.action) <= 1.0)
     for i in range(64):
         s = int(trajs.start[i])
-        np.testing.assert_allclose(seeds.state.x_q[i], trajs.x_q[i, s], atol=1e-6)
-        np.testing.assert_allclose(seeds.state.v_l[i], trajs.v_l[i, s], atol=1e-6)
+        np.testing.assert_allclose(seeds.state.x_q[i], trajs.x_q[i, s], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(seeds.state.v_l[i], trajs.v_l[i, s], rtol=1e-5, atol=1e-5)
         a = np.clip(dynamics.command_to_action(P, trajs.thrust_cmd[i, s], trajs.omega_cmd[i, s]), -1, 1)
-        np.testing.assert_allclose(seeds.action[i], a, atol=1e-6)
+        np.testing.assert_allclose(seeds.action[i], a, atol=1e-5)  # float32: two code paths (records vs final carry)
         pos = np.concatenate([trajs.x_q[i, s:], trajs.x_l[i, s:]])
         if seeds.feasible[i]:
             assert (pos >= np.asarray(LO) - 1e-5).all() and (pos <= np.asarray(HI) + 1e-5).all()
@@ -371,3 +371,56 @@ def test_seeds_for_randomised_payload_and_cable_respect_their_own_cable_length()
     assert tr.feasible.mean() > 0.9
     T_max = np.asarray(params.T_max)
     assert (tr.thrust[tr.feasible].max(-1) <= T_max[tr.feasible] + 1e-4).all()
+
+
+def test_min_rotation_matrix_matches_the_quaternion_exponential():
+    """The trig-free Rodrigues form used in the back-propagation equals Exp(phi) computed
+    through the unit quaternion, takes a to b, and phi has the angle arccos(a . b)."""
+    key = jax.random.PRNGKey(7)
+    a = jax.random.normal(key, (200, 3))
+    b = a + 0.3 * jax.random.normal(jax.random.PRNGKey(8), (200, 3))  # up to ~40 deg apart
+    a = a / jnp.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / jnp.linalg.norm(b, axis=-1, keepdims=True)
+    R, phi = jax.vmap(hdss._min_rotation_matrix)(a, b)
+    R_ref = jax.vmap(lambda p: so3.quat_to_rot(so3.quat_exp(p)))(phi)
+    np.testing.assert_allclose(R, R_ref, atol=2e-6)
+    np.testing.assert_allclose(jnp.einsum("nij,nj->ni", R, a), b, atol=2e-6)
+    angle = np.arccos(np.clip(np.sum(np.asarray(a) * np.asarray(b), -1), -1, 1))
+    np.testing.assert_allclose(np.linalg.norm(phi, axis=-1), angle, atol=1e-3)
+    np.testing.assert_allclose(np.einsum("ni,ni->n", phi, a), 0.0, atol=1e-6)  # axis normal to a
+
+
+def test_two_round_seed_equals_drawing_all_candidates_at_once():
+    """seed_state draws n_first candidates, then the rest only for the failures (sparse under
+    vmap); the kept seed must be the one a single round of all n_candidates keeps, and the
+    same unbatched (lax.cond) as batched (sparse rule), for upright and inverted gates."""
+    params = dynamics.DynamicsParams.nominal()
+    one_round = dataclasses.replace(hdss.HDSSConfig(), n_first=8)
+    two_round = hdss.HDSSConfig()  # n_first = 2 of 8
+    assert two_round.n_first < two_round.n_candidates
+    keys = jax.random.split(jax.random.PRNGKey(11), 256)
+    for wp_rot in (jnp.eye(3), jnp.diag(jnp.array([1.0, -1.0, -1.0]))):
+        wp = jnp.array([0.0, 0.0, 2.5])
+        f = lambda cfg: jax.jit(jax.vmap(lambda k: hdss.seed_state(k, params, wp, wp_rot, cfg)))(keys)  # noqa: E731
+        a, b = f(one_round), f(two_round)
+        # the second round actually ran for some seeds, and it rescued most of them
+        first = jax.jit(jax.vmap(lambda k: hdss.seed_state(
+            k, params, wp, wp_rot, dataclasses.replace(two_round, n_candidates=2))))(keys)
+        assert 0.02 < float(1.0 - first.feasible.mean()) < 0.6
+        assert float(b.feasible.mean()) > float(first.feasible.mean())
+        np.testing.assert_array_equal(np.asarray(a.feasible), np.asarray(b.feasible))
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):  # same draws;
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-4)  # float32 fusion
+        # unbatched path (lax.cond) on a few keys, including failures of the first round
+        idx = np.concatenate([np.nonzero(~np.asarray(first.feasible))[0][:3], [0, 1]])
+        for i in idx:
+            c = jax.jit(lambda k: hdss.seed_state(k, params, wp, wp_rot, two_round))(keys[i])
+            np.testing.assert_allclose(np.asarray(c.state.x_q), np.asarray(a.state.x_q[i]), atol=1e-6)
+            assert bool(c.feasible) == bool(a.feasible[i])
+
+
+def test_n_first_is_validated():
+    with pytest.raises(ValueError, match="n_first"):
+        hdss.HDSSConfig(n_first=9)
+    with pytest.raises(ValueError, match="retry_fraction"):
+        hdss.HDSSConfig(retry_fraction=0.0)

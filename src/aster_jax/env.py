@@ -41,9 +41,9 @@ composite seed (new waypoints, new randomised parameters, new seed) with the env
 chain. ``info["steps"]`` counts the steps of the current episode (on a done step: the length
 of the finished one), as brax's EpisodeWrapper does.
 
-Performance: the reset (an HDSS seed, 8 candidates x 60 back-propagated steps, costs as
-much as some 100-500 env steps on a CPU) and the waypoint resampling run through
-``_sparse_where``, whose vmap rule evaluates them only for the environments that need them
+Performance: the reset (an HDSS seed: 2 candidates x 60 back-propagated steps, 6 more for
+the ~10 % whose first two fail; as much as some 50-150 env steps on a CPU) and the waypoint
+resampling run through ``_sparse_where`` (``sparse.sparse_cond``), whose vmap rule evaluates them only for the environments that need them
 (indices compacted with ``jnp.nonzero``, served in chunks of ``EnvConfig.reset_chunk`` of
 the batch by a batch-level ``lax.while_loop``, skipped by a ``lax.cond`` when no env needs
 them), instead of for every environment on every step as a ``jnp.where`` auto-reset would. The result equals ``jnp.where(done, reset(key), stepped)``
@@ -71,11 +71,11 @@ import numpy as np
 from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 from flax import struct
-from jax.custom_batching import custom_vmap
 
 from aster_jax import dynamics as dyn
 from aster_jax import hdss, so3
 from aster_jax import tracks as tr
+from aster_jax.sparse import sparse_cond as _sparse_where
 from aster_jax.dynamics import DynamicsParams, SystemState
 
 OBS_SIZE = 37
@@ -366,54 +366,6 @@ def _finite(sys: SystemState) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------- sparse select
-
-
-def _sparse_where(fn, chunk_fraction: float):
-    """``g(pred, operand, default) == (fn(operand) if pred else default)`` for one env.
-
-    Unbatched it is a ``lax.cond``. Under ``vmap`` (custom rule) the indices of the
-    environments with ``pred`` are compacted (``jnp.nonzero``) and ``fn`` runs on chunks of
-    ``ceil(chunk_fraction * batch)`` of them in a ``lax.while_loop`` until all are served, so
-    the work is proportional to the number of environments that need ``fn`` (nothing runs
-    when none does) and ``fn`` appears once in the compiled program.
-    """
-
-    @custom_vmap
-    def g(pred, operand, default):
-        return jax.lax.cond(pred, lambda: fn(operand), lambda: default)
-
-    @g.def_vmap
-    def rule(axis_size, in_batched, pred, operand, default):
-        pred_b, op_b, def_b = in_batched
-
-        def bcast(x, b):
-            return x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
-
-        pred = bcast(pred, pred_b)
-        operand = jax.tree_util.tree_map(bcast, operand, op_b)
-        default = jax.tree_util.tree_map(bcast, default, def_b)
-        chunk = min(axis_size, max(1, int(math.ceil(chunk_fraction * axis_size))))
-        n = jnp.sum(pred.astype(jnp.int32))
-        # Indices of the selected envs first, padded with an out-of-range index.
-        idx_all = jnp.nonzero(pred, size=axis_size + chunk, fill_value=axis_size)[0]
-
-        def body(carry):
-            c, out = carry
-            idx = jax.lax.dynamic_slice(idx_all, (c * chunk,), (chunk,))
-            sub = jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0, mode="clip"), operand)
-            new = jax.vmap(fn)(sub)
-            out = jax.tree_util.tree_map(lambda d, v: d.at[idx].set(v.astype(d.dtype), mode="drop"), out, new)
-            return c + 1, out
-
-        def serve():
-            return jax.lax.while_loop(lambda carry: carry[0] * chunk < n, body, (jnp.zeros((), jnp.int32), default))[1]
-
-        # The cond skips the loop entirely when no env needs fn: on XLA:CPU merely entering a
-        # while loop with a large body costs ~0.5 ms, a skipped cond branch almost nothing.
-        out = jax.lax.cond(n > 0, serve, lambda: default)
-        return out, jax.tree_util.tree_map(lambda _: True, out)
-
-    return g
 
 
 # ----------------------------------------------------------------------------- environment

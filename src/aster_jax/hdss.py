@@ -12,8 +12,9 @@ Public API
 ``SeedResult``   ``state: SystemState``, ``action: (4,)`` normalised action implied at the seed
                  (the env's "previous action"), ``feasible: bool``, ``is_hdss: bool``
 ``seed_state(key, params, wp_pos, wp_rot, cfg, workspace_lo=None, workspace_hi=None)``
-                 an HDSS seed before a goal state at the waypoint; ``cfg.n_candidates`` draws
-                 (vmap), the first feasible one is kept
+                 an HDSS seed before a goal state at the waypoint; up to ``cfg.n_candidates``
+                 draws (``cfg.n_first`` always, the rest only if those fail), the first
+                 feasible one is kept
 ``hover_seed(key, params, workspace_lo, workspace_hi)``  upright, at rest, payload below
 ``composite_seed(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi)``
                  HDSS with probability ``cfg.hdss_fraction`` (0.0 = the paper's "w/o HDSS"
@@ -106,7 +107,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from aster_jax import dynamics, so3
+from aster_jax import dynamics, so3, sparse
 from aster_jax.dynamics import DynamicsParams, SystemState
 
 _EPS = 1e-9
@@ -119,7 +120,11 @@ class HDSSConfig:
     K: int = 60  # back-propagation steps (paper Table I)
     dt: float = 0.01  # s, step (paper)
     hdss_fraction: float = 0.9  # share of HDSS seeds in composite resets (paper: 90 %)
-    n_candidates: int = 8  # candidates drawn per seed (vmap); the first feasible one is kept
+    n_candidates: int = 8  # candidates per seed at most; the first feasible one is kept
+    n_first: int = 2  # drawn for every seed (vmap); the other n_candidates - n_first only for
+    #                  the seeds whose first draws all failed (~10 % of them)
+    retry_fraction: float = 0.25  # under vmap, the second round serves at most this share of the
+    #                  batch (sparse.sparse_cond_bounded); failures beyond it keep their first round
     speed: tuple = (1.0, 4.0)  # m/s, goal speed
     approach_cone_deg: float = 30.0  # deg, goal velocity direction within this cone about +x_T
     tilt_max_deg: float = 20.0  # deg, goal thrust axis within this cone about z_T (< eps_theta)
@@ -143,6 +148,10 @@ class HDSSConfig:
             raise ValueError(f"hdss_fraction must be in [0, 1], got {self.hdss_fraction}")
         if self.K < 3 or self.n_candidates < 1:
             raise ValueError("K must be >= 3 and n_candidates >= 1")
+        if not 1 <= self.n_first <= self.n_candidates:
+            raise ValueError(f"n_first must be in [1, n_candidates], got {self.n_first}")
+        if not 0.0 < self.retry_fraction <= 1.0:
+            raise ValueError(f"retry_fraction must be in (0, 1], got {self.retry_fraction}")
         if not 2 <= self.min_steps <= self.K:
             raise ValueError(f"min_steps must be in [2, K], got {self.min_steps}")
         if not 0.0 < self.tilt_max_deg < self.eps_theta_deg:
@@ -206,25 +215,18 @@ def _cone(key, axis_frame, half_angle):
     return axis_frame @ jnp.array([sin_t * jnp.cos(phi), sin_t * jnp.sin(phi), cos_t])
 
 
-def _min_rotation(a, b):
-    """Rotation vector (3,) of the minimal rotation taking unit vector ``a`` to ``b``."""
-    c = jnp.cross(a, b)
-    s = jnp.sqrt(jnp.sum(c * c) + 1e-20)
-    angle = jnp.arctan2(s, jnp.dot(a, b))
-    return c * (angle / s)
-
-
-def _exp_so3(phi):
-    return so3.quat_to_rot(so3.quat_exp(phi))
-
-
-def _log_so3(R):
-    """Rotation vector of R (NaN-safe; accurate for the small per-step rotations here)."""
-    angle = so3.rotation_angle(R)
-    w = jnp.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s = jnp.sin(angle)
-    k = jnp.where(angle < 1e-4, 0.5 + angle**2 / 12.0, angle / (2.0 * jnp.maximum(s, 1e-6)))
-    return k * w
+def _min_rotation_matrix(a, b):
+    """Minimal rotation taking unit ``a`` to unit ``b`` (``R a = b``): ``(R, phi)``, the matrix
+    and its rotation vector. Rodrigues without sin/cos,
+    ``R = I + [v]x + [v]x^2 / (1 + c)`` with ``v = a x b``, ``c = a . b`` (one atan2 for the
+    angle); equal to ``so3.quat_to_rot(so3.quat_exp(phi))``, at a fraction of the cost. Valid for
+    rotations short of 180 deg (the per-step rotations here are a few degrees)."""
+    v = jnp.cross(a, b)
+    c = jnp.dot(a, b)
+    vx = so3.hat(v)
+    R = jnp.eye(3, dtype=a.dtype) + vx + (vx @ vx) / jnp.maximum(1.0 + c, 1e-6)
+    s = jnp.sqrt(jnp.sum(v * v) + 1e-20)
+    return R, v * (jnp.arctan2(s, c) / s)
 
 
 def _cable_force(params, v_l, a_l):
@@ -398,10 +400,11 @@ def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi
         f = _thrust_force(params, taut, v_q, a_q, v_l, a_l)
         T = jnp.sqrt(jnp.sum(f * f))
         z_new = f / jnp.maximum(T, _EPS)
-        phi = _min_rotation(c["R"][:, 2], z_new)
-        R = _exp_so3(phi) @ c["R"]
-        # mean body rate over [t-1, t]: log(R_{t-1}^T R_t) / dt
-        omega_bar = _log_so3(R.T @ c["R"]) / dt
+        R_min, phi = _min_rotation_matrix(c["R"][:, 2], z_new)
+        R = R_min @ c["R"]
+        # mean body rate over [t-1, t]: log(R_{t-1}^T R_t) / dt, where
+        # R_{t-1}^T R_t = R_t^T Exp(-phi) R_t = Exp(-R_t^T phi) (R_{t-1} = Exp(phi) R_t)
+        omega_bar = -(c["R"].T @ phi) / dt
         new = dict(
             taut=taut, frozen=frozen, x_l=x_l, v_l=v_l, a_l=a_l, j_l=j_l, s_l=pick(s_new, c["s_l"]),
             x_q=x_q, v_q=v_q, a_q=a_q, j_q=j_q, R=R, T=T, ten=pick(ten_t, 0.0),
@@ -529,22 +532,44 @@ def seed_state(key, params: DynamicsParams, wp_pos, wp_rot, cfg: HDSSConfig = HD
     """An HDSS seed before a goal state at the waypoint (jit/vmap-safe).
 
     Same draw as ``seed_trajectory`` with the same key, computed without per-step arrays
-    (only the frozen final carry of each candidate), which is what a reset needs."""
+    (only the frozen final carry of each candidate), which is what a reset needs. The
+    candidates are drawn in two rounds: ``cfg.n_first`` for every seed, the rest only where
+    those all failed (``sparse.sparse_cond_bounded``: under vmap it runs for those seeds only,
+    at most ``cfg.retry_fraction`` of the batch). The result is the first feasible candidate
+    of all ``cfg.n_candidates``, else the least infeasible one, as if all were drawn at once
+    (except for failures beyond the retry budget, which keep their first-round pick). One
+    candidate is feasible for ~70-80 % of the draws, so a seed costs about ``n_first``
+    candidates."""
     wp_pos = jnp.asarray(wp_pos, jnp.float32)
     wp_rot = jnp.asarray(wp_rot, jnp.float32)
 
-    def one(k):
-        final, _, _, goal = _back_propagate(k, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi,
-                                            with_records=False)
-        state, action = _seed_from_carry(params, cfg, final)
-        return state, action, _violation(params, cfg, final, goal, workspace_lo, workspace_hi)
+    lo = None if workspace_lo is None else jnp.asarray(workspace_lo, jnp.float32)
+    hi = None if workspace_hi is None else jnp.asarray(workspace_hi, jnp.float32)
 
-    states, actions, viols = jax.vmap(one)(jax.random.split(key, cfg.n_candidates))
-    feasible = viols <= 0.0
-    idx = jnp.where(jnp.any(feasible), jnp.argmax(feasible), jnp.argmin(viols))
-    pick = lambda x: x[idx]  # noqa: E731
-    return SeedResult(state=jax.tree_util.tree_map(pick, states), action=actions[idx],
-                      feasible=feasible[idx], is_hdss=jnp.array(True))
+    def best(operand):  # everything per-seed goes through the operand (sparse_cond's contract)
+        keys, params, wp_pos, wp_rot, lo, hi = operand
+
+        def one(k):
+            final, _, _, goal = _back_propagate(k, params, wp_pos, wp_rot, cfg, lo, hi, with_records=False)
+            state, action = _seed_from_carry(params, cfg, final)
+            return state, action, _violation(params, cfg, final, goal, lo, hi)
+
+        states, actions, viols = jax.vmap(one)(keys)
+        feasible = viols <= 0.0
+        idx = jnp.where(jnp.any(feasible), jnp.argmax(feasible), jnp.argmin(viols))
+        return jax.tree_util.tree_map(lambda x: x[idx], (states, actions, viols))
+
+    keys = jax.random.split(key, cfg.n_candidates)
+    state, action, viol = best((keys[:cfg.n_first], params, wp_pos, wp_rot, lo, hi))
+    if cfg.n_first < cfg.n_candidates:
+        retry = sparse.sparse_cond_bounded(best, cfg.retry_fraction)
+        state2, action2, viol2 = retry(viol > 0.0, (keys[cfg.n_first:], params, wp_pos, wp_rot, lo, hi),
+                                       (state, action, viol))
+        # first round feasible -> keep it; else the second round's pick unless it is worse
+        use2 = (viol > 0.0) & ((viol2 <= 0.0) | (viol2 < viol))
+        state, action, viol = jax.tree_util.tree_map(lambda b, a: jnp.where(use2, b, a),
+                                                     (state2, action2, viol2), (state, action, viol))
+    return SeedResult(state=state, action=action, feasible=viol <= 0.0, is_hdss=jnp.array(True))
 
 
 def hover_seed(key, params: DynamicsParams, workspace_lo, workspace_hi) -> SeedResult:
