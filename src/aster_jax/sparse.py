@@ -19,15 +19,10 @@ import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
 
-def sparse_cond(fn, chunk_fraction: float):
-    """``g(pred, operand, default) == (fn(operand) if pred else default)`` for one env.
-
-    Unbatched it is a ``lax.cond``. Under ``vmap`` (custom rule) the indices of the
-    environments with ``pred`` are compacted (``jnp.nonzero``) and ``fn`` runs on chunks of
-    ``ceil(chunk_fraction * batch)`` of them in a ``lax.while_loop`` until all are served, so
-    the work is proportional to the number of environments that need ``fn`` (nothing runs
-    when none does) and ``fn`` appears once in the compiled program.
-    """
+def _with_rule(fn, batched_impl):
+    """A ``custom_vmap`` function ``g(pred, operand, default)``: ``lax.cond`` for one element;
+    under vmap ``batched_impl(axis_size, pred, operand, default)`` on the full batch (unbatched
+    arguments broadcast first)."""
 
     @custom_vmap
     def g(pred, operand, default):
@@ -43,6 +38,31 @@ def sparse_cond(fn, chunk_fraction: float):
         pred = bcast(pred, pred_b)
         operand = jax.tree_util.tree_map(bcast, operand, op_b)
         default = jax.tree_util.tree_map(bcast, default, def_b)
+        out = batched_impl(axis_size, pred, operand, default)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return g
+
+
+def _serve(fn, operand, out, idx):
+    """``out`` with ``fn`` applied (vmapped) to the elements ``idx`` (out-of-range: padding)."""
+    sub = jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0, mode="clip"), operand)
+    new = jax.vmap(fn)(sub)
+    return jax.tree_util.tree_map(lambda d, v: d.at[idx].set(v.astype(d.dtype), mode="drop"), out, new)
+
+
+def sparse_cond(fn, chunk_fraction: float):
+    """``g(pred, operand, default) == (fn(operand) if pred else default)`` for one env.
+
+    Unbatched it is a ``lax.cond``. Under ``vmap`` (custom rule) the indices of the
+    environments with ``pred`` are compacted (``jnp.nonzero``) and ``fn`` runs on chunks of
+    ``ceil(chunk_fraction * batch)`` of them in a ``lax.while_loop`` until all are served, so
+    the work is proportional to the number of environments that need ``fn`` (nothing runs
+    when none does) and ``fn`` appears once in the compiled program. Everything that differs
+    per element must come in ``operand`` (``fn`` may close over constants only).
+    """
+
+    def batched(axis_size, pred, operand, default):
         chunk = min(axis_size, max(1, int(math.ceil(chunk_fraction * axis_size))))
         n = jnp.sum(pred.astype(jnp.int32))
         # Indices of the selected envs first, padded with an out-of-range index.
@@ -51,20 +71,16 @@ def sparse_cond(fn, chunk_fraction: float):
         def body(carry):
             c, out = carry
             idx = jax.lax.dynamic_slice(idx_all, (c * chunk,), (chunk,))
-            sub = jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0, mode="clip"), operand)
-            new = jax.vmap(fn)(sub)
-            out = jax.tree_util.tree_map(lambda d, v: d.at[idx].set(v.astype(d.dtype), mode="drop"), out, new)
-            return c + 1, out
+            return c + 1, _serve(fn, operand, out, idx)
 
         def serve():
             return jax.lax.while_loop(lambda carry: carry[0] * chunk < n, body, (jnp.zeros((), jnp.int32), default))[1]
 
         # The cond skips the loop entirely when no env needs fn: on XLA:CPU merely entering a
         # while loop with a large body costs ~0.5 ms, a skipped cond branch almost nothing.
-        out = jax.lax.cond(n > 0, serve, lambda: default)
-        return out, jax.tree_util.tree_map(lambda _: True, out)
+        return jax.lax.cond(n > 0, serve, lambda: default)
 
-    return g
+    return _with_rule(fn, batched)
 
 
 def sparse_cond_bounded(fn, max_fraction: float):
@@ -74,29 +90,9 @@ def sparse_cond_bounded(fn, max_fraction: float):
     ``lax.cond`` (no budget). For rare events inside an already sparse computation, where a
     nested ``while_loop`` would cost more than the work itself on XLA:CPU."""
 
-    @custom_vmap
-    def g(pred, operand, default):
-        return jax.lax.cond(pred, lambda: fn(operand), lambda: default)
-
-    @g.def_vmap
-    def rule(axis_size, in_batched, pred, operand, default):
-        pred_b, op_b, def_b = in_batched
-
-        def bcast(x, b):
-            return x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
-
-        pred = bcast(pred, pred_b)
-        operand = jax.tree_util.tree_map(bcast, operand, op_b)
-        default = jax.tree_util.tree_map(bcast, default, def_b)
+    def batched(axis_size, pred, operand, default):
         k = min(axis_size, max(1, int(math.ceil(max_fraction * axis_size))))
         idx = jnp.nonzero(pred, size=k, fill_value=axis_size)[0]
-        sub = jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0, mode="clip"), operand)
+        return jax.lax.cond(jnp.any(pred), lambda: _serve(fn, operand, default, idx), lambda: default)
 
-        def serve():
-            new = jax.vmap(fn)(sub)
-            return jax.tree_util.tree_map(lambda d, v: d.at[idx].set(v.astype(d.dtype), mode="drop"), default, new)
-
-        out = jax.lax.cond(jnp.any(pred), serve, lambda: default)
-        return out, jax.tree_util.tree_map(lambda _: True, out)
-
-    return g
+    return _with_rule(fn, batched)
