@@ -126,6 +126,32 @@ def test_sampler_ranges_and_inverted_probability():
     assert np.all(cosang >= math.cos(math.radians(45.0)) - 1e-4)
 
 
+def test_sampler_min_separation_and_inverted_height_options():
+    """Off by default (the draws are those of the paper's ranges); on, every horizontal offset
+    is at least min_separation and inverted waypoints lie at U(inverted_height_lo, 3.0)."""
+    prev = jnp.array([0.0, 0.0, 2.0])  # centre: no mirroring or clipping
+    keys = jax.random.split(jax.random.PRNGKey(1), 4000)
+    draw = lambda sp: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp))(keys)  # noqa: E731
+    base_pos, base_rot = map(np.asarray, draw(tr.SamplerParams()))
+    sep = np.linalg.norm(base_pos[:, :2], axis=1)
+    assert np.mean(sep < 1.0) > 0.15  # U([-2, 2]^2): P(r < 1) = pi / 16 ~ 0.196
+    pos, rot = map(np.asarray, draw(tr.SamplerParams(min_separation=1.0, inverted_height_lo=1.5)))
+    sep2 = np.linalg.norm(pos[:, :2], axis=1)
+    assert sep2.min() >= 1.0 - 1e-5
+    far = sep >= 1.0  # offsets already long enough are unchanged
+    np.testing.assert_allclose(pos[far, :2], base_pos[far, :2], atol=1e-6)
+    inv = rot[:, 2, 2] < 0
+    np.testing.assert_array_equal(inv, base_rot[:, 2, 2] < 0)
+    assert pos[inv, 2].min() >= 1.5 and abs(np.mean(pos[inv, 2]) - 2.25) < 0.05  # U(1.5, 3): mean 2.25
+    np.testing.assert_allclose(pos[~inv, 2], base_pos[~inv, 2], atol=1e-6)  # upright heights unchanged
+    cfg = EnvConfig(wp_min_separation=1.0, wp_height_inverted_lo=1.5)
+    assert tr.SamplerParams.from_config(cfg) == tr.SamplerParams(min_separation=1.0, inverted_height_lo=1.5)
+    assert tr.SamplerParams.from_config(EnvConfig()) == tr.SamplerParams()
+    for bad in (dict(wp_min_separation=3.0), dict(wp_height_inverted_lo=0.2)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            EnvConfig(**bad)
+
+
 def test_random_track_fits_workspace():
     t = tr.random_track(jax.random.PRNGKey(3), 10)
     assert t.n_waypoints == 10

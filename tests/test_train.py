@@ -54,6 +54,11 @@ def test_overrides_are_typed_and_checked():
             T.apply_overrides(T.preset("point_mass"), [bad])
     # the resolved config survives JSON
     assert T.config_from_dict(json.loads(json.dumps(T.config_to_dict(cfg)))) == cfg
+    # Optional fields: a value or none
+    aster = T.apply_overrides(T.preset("smoke"), ["env.wp_height_inverted_lo=1.5"])
+    assert aster.env.wp_height_inverted_lo == 1.5
+    assert T.apply_overrides(aster, ["wp_height_inverted_lo=none"]).env.wp_height_inverted_lo is None
+    assert T.config_from_dict(json.loads(json.dumps(T.config_to_dict(aster)))) == aster
 
 
 def test_checkpoint_and_policy_round_trip(tmp_path):

@@ -143,6 +143,11 @@ class EnvConfig:
     """m, sampled waypoints stay within |x|, |y| <= this (offsets mirrored; chosen)."""
     heading_noise_deg: float = 45.0
     """deg, x_T = direction of travel from the previous waypoint turned by U(-x, x) (chosen)."""
+    wp_min_separation: float = 0.0
+    """m, horizontal offsets to the next sampled waypoint shorter than this are pushed out to it
+    (0: the paper's U([-2, 2]^2) as is)."""
+    wp_height_inverted_lo: Optional[float] = None
+    """m, inverted sampled waypoints at heights U(this, wp_height[1]) (None: wp_height[0])."""
     dynamics: Any = ()
     """overrides of ``DynamicsParams.nominal`` as a mapping, e.g. ``{"m_l": 0.042}``."""
     randomize: Any = (("l", 0.2), ("m_l", 0.2))
@@ -250,6 +255,11 @@ def _validate(cfg: EnvConfig) -> None:
     vec("wp_height", 2)
     if not lo[2] < cfg.wp_height[0] <= cfg.wp_height[1] < hi[2]:
         fail("wp_height", f"must be (lo, hi) with lo <= hi inside the workspace height ({lo[2]}, {hi[2]})")
+    if not number(cfg.wp_min_separation) or not 0.0 <= cfg.wp_min_separation <= cfg.wp_offset_xy:
+        fail("wp_min_separation", "must be a number in [0, wp_offset_xy]")
+    if cfg.wp_height_inverted_lo is not None and not (
+            number(cfg.wp_height_inverted_lo) and cfg.wp_height[0] <= cfg.wp_height_inverted_lo <= cfg.wp_height[1]):
+        fail("wp_height_inverted_lo", "must be None or a height inside wp_height")
     if not (-cfg.wp_region_xy > max(lo[0], lo[1]) and cfg.wp_region_xy < min(hi[0], hi[1])):
         fail("wp_region_xy", "the waypoint region |x|, |y| <= wp_region_xy must lie inside the workspace")
     if not number(cfg.reset_chunk) or not 0 < cfg.reset_chunk <= 1:

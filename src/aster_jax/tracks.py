@@ -15,7 +15,9 @@ Training sampler (SPEC §7): the next waypoint is the previous one plus a horizo
 waypoint region ``|x|, |y| <= region_xy`` is mirrored (then clipped), so the random walk
 stays away from the walls. ``x_T`` is horizontal and points along the direction of travel
 (previous -> new waypoint) turned by a uniform yaw perturbation ``U(-heading_noise,
-heading_noise)``; the waypoint is inverted with probability ``p_inverted``.
+heading_noise)``; the waypoint is inverted with probability ``p_inverted``. Two options the
+paper does not have, off by default: ``min_separation`` (an offset shorter than this is pushed
+out radially) and ``inverted_height_lo`` (inverted waypoints drawn from ``U(this, 3.0)``).
 
 JSON track file (copy one of ``src/aster_jax/tracks/*.json`` and edit it)::
 
@@ -100,6 +102,8 @@ class SamplerParams:
     region_xy: float = struct.field(pytree_node=False, default=5.0)  # m, |x|,|y| bound of wps
     p_inverted: float = struct.field(pytree_node=False, default=0.3)  # probability inverted
     heading_noise: float = struct.field(pytree_node=False, default=math.radians(45.0))  # rad
+    min_separation: float = struct.field(pytree_node=False, default=0.0)  # m, horizontal offset >= this
+    inverted_height_lo: float = struct.field(pytree_node=False, default=0.5)  # m, inverted wps: U(this, hi)
 
     @classmethod
     def from_config(cls, cfg: Any) -> "SamplerParams":
@@ -111,6 +115,9 @@ class SamplerParams:
             region_xy=float(cfg.wp_region_xy),
             p_inverted=float(cfg.p_inverted),
             heading_noise=math.radians(float(cfg.heading_noise_deg)),
+            min_separation=float(cfg.wp_min_separation),
+            inverted_height_lo=float(cfg.wp_height_inverted_lo if cfg.wp_height_inverted_lo is not None
+                                     else cfg.wp_height[0]),
         )
 
 
@@ -121,25 +128,37 @@ def sample_next_waypoint(key: jax.Array, prev_pos: jax.Array, sp: SamplerParams)
     """
     u = jax.random.uniform(key, (5,))
     d = sp.offset_xy * (2.0 * u[:2] - 1.0)
+    if sp.min_separation > 0.0:  # push short offsets out radially to min_separation
+        r = jnp.sqrt(jnp.sum(d * d))
+        d = jnp.where(r < sp.min_separation, d * (sp.min_separation / jnp.maximum(r, 1e-6)), d)
     lim = sp.region_xy
     cand = prev_pos[:2] + d
     mirrored = prev_pos[:2] - d
     xy = jnp.clip(jnp.where(jnp.abs(cand) > lim, mirrored, cand), -lim, lim)
-    z = sp.height_lo + (sp.height_hi - sp.height_lo) * u[2]
+    inverted = u[4] < sp.p_inverted
+    z = _height(sp, u[2], inverted)
     pos = jnp.concatenate([xy, z[None]])
     step = xy - prev_pos[:2]
     yaw = jnp.arctan2(step[1], step[0]) + sp.heading_noise * (2.0 * u[3] - 1.0)
-    rot = waypoint_rot(yaw, u[4] < sp.p_inverted)
+    rot = waypoint_rot(yaw, inverted)
     return pos, rot
+
+
+def _height(sp: SamplerParams, u: jax.Array, inverted: jax.Array) -> jax.Array:
+    """Absolute waypoint height: ``U(height_lo, height_hi)``; inverted ones
+    ``U(inverted_height_lo, height_hi)`` (room below to roll out of an inverted pass)."""
+    lo = jnp.where(inverted, sp.inverted_height_lo, sp.height_lo)
+    return lo + (sp.height_hi - lo) * u
 
 
 def sample_first_waypoint(key: jax.Array, sp: SamplerParams) -> tuple[jax.Array, jax.Array]:
     """A waypoint anywhere in the waypoint region, uniform heading (the start of a queue)."""
     u = jax.random.uniform(key, (5,))
     xy = sp.region_xy * (2.0 * u[:2] - 1.0)
-    z = sp.height_lo + (sp.height_hi - sp.height_lo) * u[2]
+    inverted = u[4] < sp.p_inverted
+    z = _height(sp, u[2], inverted)
     yaw = math.pi * (2.0 * u[3] - 1.0)
-    return jnp.concatenate([xy, z[None]]), waypoint_rot(yaw, u[4] < sp.p_inverted)
+    return jnp.concatenate([xy, z[None]]), waypoint_rot(yaw, inverted)
 
 
 # ----------------------------------------------------------------------------- tracks

@@ -232,6 +232,12 @@ def _coerce(value: Any, typ: Any, default: Any, where: str) -> Any:
             raise TrainError(f"{where}: cannot read {value!r} as JSON") from None
     target = typ if typ is not Any else type(default)
     origin = typing.get_origin(target)
+    args = typing.get_args(target)
+    if origin is typing.Union and type(None) in args:  # Optional[X]: "none"/null or an X
+        if value is None or (isinstance(value, str) and value.strip().lower() in ("none", "null")):
+            return None
+        inner = next(a for a in args if a is not type(None))
+        return _coerce(value, inner, inner(), where)
     try:
         if target is bool or isinstance(default, bool):
             if isinstance(value, str):
