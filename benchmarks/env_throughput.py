@@ -7,12 +7,14 @@ the warm-up run left, so the reset rate is that of random-action episodes in ste
 
     .venv/bin/python benchmarks/env_throughput.py                  # default env (90 % HDSS)
     .venv/bin/python benchmarks/env_throughput.py --hover          # hover-only resets
+    .venv/bin/python benchmarks/env_throughput.py --first 8        # all 8 HDSS candidates in one round
     .venv/bin/python benchmarks/env_throughput.py --sizes 1 64 4096 --steps 200 --markdown
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import time
@@ -61,17 +63,21 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=0, help="scan length (0: ~2e6 env-steps per size, 100..2000)")
     ap.add_argument("--hover", action="store_true", help="hover-only resets (hdss_fraction = 0)")
     ap.add_argument("--candidates", type=int, default=None, help="override HDSSConfig.n_candidates")
+    ap.add_argument("--first", type=int, default=None,
+                    help="override HDSSConfig.n_first (candidates drawn for every seed; == candidates: one round)")
     ap.add_argument("--markdown", action="store_true", help="print a markdown table")
     args = ap.parse_args(argv)
 
     h = hdss.HDSSConfig()
     if args.hover:
         h = hdss.HDSSConfig(hdss_fraction=0.0)
-    if args.candidates is not None:
-        h = hdss.HDSSConfig(hdss_fraction=h.hdss_fraction, n_candidates=args.candidates)
+    if args.candidates is not None or args.first is not None:
+        n = args.candidates if args.candidates is not None else h.n_candidates
+        h = dataclasses.replace(h, n_candidates=n, n_first=min(n, args.first if args.first is not None else h.n_first))
     env = AsterEnv(EnvConfig(hdss=h))
     print(f"# jax {jax.__version__}, backend {jax.default_backend()}, {os.cpu_count()} CPUs, {platform.processor() or platform.machine()}")
-    print(f"# resets: hdss_fraction={h.hdss_fraction}, n_candidates={h.n_candidates}; load: {os.getloadavg()}")
+    print(f"# resets: hdss_fraction={h.hdss_fraction}, n_candidates={h.n_candidates}, n_first={h.n_first}; "
+          f"load: {os.getloadavg()}")
     rows = []
     for n in args.sizes:
         n_steps = args.steps or int(min(2000, max(100, 2_000_000 // n)))
