@@ -163,3 +163,12 @@ def test_smoke_preset_end_to_end_through_the_cli(tmp_path):
     policy = T.load_policy(run)
     action = np.asarray(policy(np.zeros((3, 37), np.float32)))
     assert action.shape == (3, 4) and np.all(np.abs(action) <= 1.0)
+
+
+def test_print_config_stdout_is_pure_json():
+    """Nothing else on stdout (mujoco.mjx prints "Failed to import warp" there on a CPU
+    machine unless aster_jax._quiet_imports routes it to stderr)."""
+    out = subprocess.run([sys.executable, "-m", "aster_jax.cli", "train", "--print-config", "--set", "gamma=0.98"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["ppo"]["gamma"] == 0.98

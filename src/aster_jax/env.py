@@ -68,6 +68,7 @@ from typing import Any, Mapping, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
+from aster_jax import _quiet_imports  # noqa: F401,I001 (before brax: keeps stdout clean)
 from brax.envs import base as brax_base
 from brax.envs.wrappers import training as brax_training
 from flax import struct

@@ -25,6 +25,7 @@ from typing import Any, Callable, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from aster_jax import _quiet_imports  # noqa: F401,I001 (before brax: keeps stdout clean)
 from brax.training import distribution
 from brax.training.acme import running_statistics
 from flax import struct

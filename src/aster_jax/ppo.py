@@ -37,6 +37,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import optax
+from aster_jax import _quiet_imports  # noqa: F401,I001 (before brax: keeps stdout clean)
 from brax.envs.base import Env
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P

@@ -59,6 +59,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from aster_jax import _quiet_imports  # noqa: F401,I001 (before brax: keeps stdout clean)
 from brax.envs.base import Env, State
 
 from aster_jax import ppo
