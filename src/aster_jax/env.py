@@ -376,9 +376,6 @@ def _finite(sys: SystemState) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-# ----------------------------------------------------------------------------- sparse select
-
-
 # ----------------------------------------------------------------------------- environment
 
 
