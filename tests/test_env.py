@@ -351,3 +351,21 @@ def test_brax_ppo_train_runs_on_the_env():
     s = env.reset(jax.random.PRNGKey(0))
     a, _ = policy(s.obs[None], jax.random.PRNGKey(1))
     assert a.shape == (1, 4) and np.all(np.abs(np.asarray(a)) <= 1.0)
+
+
+def test_p_inverted_after_seed_sets_the_waypoint_after_an_hdss_seed():
+    """Off by default. With p_inverted = 0 and p_inverted_after_seed = 1 every HDSS-seeded
+    reset has an upright current waypoint and an inverted next one; hover resets (whose
+    queue is drawn from the hover position) keep p_inverted = 0 for both."""
+    env = AsterEnv(EnvConfig(p_inverted=0.0, p_inverted_after_seed=1.0))
+    st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), 256)).pipeline_state
+    z0, z1 = np.asarray(st.wp_rot[:, 0, 2, 2]), np.asarray(st.wp_rot[:, 1, 2, 2])
+    hd = np.asarray(st.is_hdss)
+    assert 0.8 < hd.mean() < 0.97  # the composite mix, 90 % HDSS
+    assert np.all(z0 > 0.99)
+    assert np.all(z1[hd] < -0.99) and np.all(z1[~hd] > 0.99)
+    base = AsterEnv(EnvConfig(p_inverted=0.0))
+    st0 = jax.jit(jax.vmap(base.reset))(jax.random.split(jax.random.PRNGKey(5), 256)).pipeline_state
+    assert np.all(np.asarray(st0.wp_rot[:, :, 2, 2]) > 0.99)
+    with pytest.raises(ValueError, match="p_inverted_after_seed"):
+        EnvConfig(p_inverted_after_seed=1.5)

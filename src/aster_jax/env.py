@@ -149,6 +149,10 @@ class EnvConfig:
     (0: the paper's U([-2, 2]^2) as is)."""
     wp_height_inverted_lo: Optional[float] = None
     """m, inverted sampled waypoints at heights U(this, wp_height[1]) (None: wp_height[0])."""
+    p_inverted_after_seed: Optional[float] = None
+    """probability that the waypoint after an HDSS-seeded one is inverted, so that entering an
+    inverted gate from flight is practised right after the seeded traversal (None: p_inverted;
+    later waypoints always use p_inverted)."""
     dynamics: Any = ()
     """overrides of ``DynamicsParams.nominal`` as a mapping, e.g. ``{"m_l": 0.042}``."""
     randomize: Any = (("l", 0.2), ("m_l", 0.2))
@@ -258,6 +262,9 @@ def _validate(cfg: EnvConfig) -> None:
         fail("wp_height", f"must be (lo, hi) with lo <= hi inside the workspace height ({lo[2]}, {hi[2]})")
     if not number(cfg.wp_min_separation) or not 0.0 <= cfg.wp_min_separation <= cfg.wp_offset_xy:
         fail("wp_min_separation", "must be a number in [0, wp_offset_xy]")
+    if cfg.p_inverted_after_seed is not None and not (number(cfg.p_inverted_after_seed)
+                                                       and 0.0 <= cfg.p_inverted_after_seed <= 1.0):
+        fail("p_inverted_after_seed", "must be None or a probability in [0, 1]")
     if cfg.wp_height_inverted_lo is not None and not (
             number(cfg.wp_height_inverted_lo) and cfg.wp_height[0] <= cfg.wp_height_inverted_lo <= cfg.wp_height[1]):
         fail("wp_height_inverted_lo", "must be None or a height inside wp_height")
@@ -393,6 +400,8 @@ class AsterEnv(brax_base.Env):
         self.cfg = config if config is not None else EnvConfig()
         self.nominal = self.cfg.dynamics_params()
         self.sampler = tr.SamplerParams.from_config(self.cfg)
+        p_next = self.cfg.p_inverted_after_seed
+        self._sampler_after_seed = self.sampler if p_next is None else self.sampler.replace(p_inverted=float(p_next))
         self._spread = dict(self.cfg.randomize)
         self._lo = np.asarray(self.cfg.workspace_lo, np.float32)
         self._hi = np.asarray(self.cfg.workspace_hi, np.float32)
@@ -562,7 +571,7 @@ class AsterEnv(brax_base.Env):
             k1, k2, k3, k4 = jax.random.split(k_wp, 4)
             sp = self.sampler
             p1, r1 = tr.sample_first_waypoint(k1, sp)
-            p2, r2 = tr.sample_next_waypoint(k2, p1, sp)
+            p2, r2 = tr.sample_next_waypoint(k2, p1, self._sampler_after_seed)
             seed = hdss.composite_seed(k_seed, params, p1, r1, self.cfg.hdss, lo, hi)
             # A hover seed: the queue is drawn relative to the hover position instead.
             h1, hr1 = tr.sample_next_waypoint(k3, seed.state.x_q, sp)
