@@ -121,12 +121,18 @@ def _load(args):
 
 
 # ----------------------------------------------------------------------------- Table II + Fig. 4
-def table2(args) -> list[Path]:
+def _fly_named(args, names):
+    """Fly the named tracks with the policy (recorded): ``(tracks, EvalResult)``."""
     policy, base = _load(args)
+    tracks = [tr.named_track(n) for n in names]
+    return tracks, ev.evaluate_tracks(policy, tracks, ev.eval_env_config(base, tracks=tracks), seed=args.seed,
+                                      record=True)
+
+
+def table2(args) -> list[Path]:
     out = _out(args)
     names = list(PAPER_TABLE2)
-    tracks = [tr.named_track(n) for n in names]
-    res = ev.evaluate_tracks(policy, tracks, ev.eval_env_config(base, tracks=tracks), seed=args.seed, record=True)
+    tracks, res = _fly_named(args, names)
     header = ["track", "WPs", "passed", "result", "time s", "paper time s", "avg m/s", "paper avg m/s", "max m/s",
               "paper max m/s", "payload above rotor s", "mean gate attitude error deg"]
     rows = []
@@ -217,11 +223,9 @@ def table3(args) -> list[Path]:
 
 # ----------------------------------------------------------------------------- Table IV
 def table4(args) -> list[Path]:
-    policy, base = _load(args)
     out = _out(args)
     names = list(PAPER_TABLE4)
-    tracks = [tr.named_track(n) for n in names]
-    res = ev.evaluate_tracks(policy, tracks, ev.eval_env_config(base, tracks=tracks), seed=args.seed, record=True)
+    tracks, res = _fly_named(args, names)
     header = ["track", "WPs", "passed", "result", "time s", "paper time s (sim)", "max m/s", "paper max m/s (sim)",
               "payload above rotor s"]
     rows = [[n, m["n_waypoints"], m["waypoints_passed"], ev.result_line(m), m["completion_time_s"], PAPER_TABLE4[n][0],

@@ -43,7 +43,8 @@ of the finished one), as brax's EpisodeWrapper does.
 
 Performance: the reset (an HDSS seed: 2 candidates x 60 back-propagated steps, 6 more for
 the ~10 % whose first two fail; as much as some 50-150 env steps on a CPU) and the waypoint
-resampling run through ``_sparse_where`` (``sparse.sparse_cond``), whose vmap rule evaluates them only for the environments that need them
+resampling run through ``sparse.sparse_cond``, whose vmap rule evaluates them only for the
+environments that need them
 (indices compacted with ``jnp.nonzero``, served in chunks of ``EnvConfig.reset_chunk`` of
 the batch by a batch-level ``lax.while_loop``, skipped by a ``lax.cond`` when no env needs
 them), instead of for every environment on every step as a ``jnp.where`` auto-reset would. The result equals ``jnp.where(done, reset(key), stepped)``
@@ -76,7 +77,7 @@ from flax import struct
 from aster_jax import dynamics as dyn
 from aster_jax import hdss, so3
 from aster_jax import tracks as tr
-from aster_jax.sparse import sparse_cond as _sparse_where
+from aster_jax.sparse import sparse_cond
 from aster_jax.dynamics import DynamicsParams, SystemState
 
 OBS_SIZE = 37
@@ -162,7 +163,7 @@ class EnvConfig:
     """``hdss.HDSSConfig`` of the composite reset (None: its defaults; 90 % HDSS)."""
     reset_chunk: float = 1.0 / 128.0
     """performance only: under vmap, resets are computed for the ending environments only,
-    in chunks of this fraction of the batch (``_sparse_where``)."""
+    in chunks of this fraction of the batch (``sparse.sparse_cond``)."""
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -410,8 +411,8 @@ class AsterEnv(brax_base.Env):
             track = track.arrays()
         self.track: Optional[tr.TrackArrays] = track
         self.track_mode = track is not None
-        self._auto_reset = _sparse_where(self._fresh_operand, self.cfg.reset_chunk)
-        self._resample = _sparse_where(self._resample_queue, self.cfg.reset_chunk)
+        self._auto_reset = sparse_cond(self._fresh_operand, self.cfg.reset_chunk)
+        self._resample = sparse_cond(self._resample_queue, self.cfg.reset_chunk)
 
     # -- brax Env interface -------------------------------------------------
 

@@ -192,20 +192,23 @@ def _on_gpu() -> bool:
     return jax.default_backend() in ("gpu", "cuda", "rocm", "tpu")
 
 
+# Discount of the ASTER presets (the paper gives none): at 1.2e8 env-steps on this CPU, 0.995
+# gave return 26.2 and 2.30 traversals per episode against 17.7 and 1.82 with 0.99 (one seed
+# each; results/policy/TRAINING.md).
+ASTER_GAMMA = 0.995
+
+
 def preset(name: str) -> TrainConfig:
     """``default``: the paper's settings, sized for this machine; ``smoke``: about a minute
     on a CPU (CI); ``point_mass``: the test task."""
     if name == "default":
-        # gamma 0.995 (the paper gives none): at 1.2e8 env-steps on this CPU it gave return 26.2
-        # and 2.30 traversals per episode against 17.7 and 1.82 with 0.99 (one seed each;
-        # results/policy/TRAINING.md).
         if _on_gpu():
-            p = ppo.PPOConfig(num_envs=8192, unroll_length=32, num_minibatches=16, num_epochs=4, gamma=0.995)
+            p = ppo.PPOConfig(num_envs=8192, unroll_length=32, num_minibatches=16, num_epochs=4, gamma=ASTER_GAMMA)
             return TrainConfig(ppo=p, iterations_per_call=10)
         # The recipe of the shipped policy (results/policy/TRAINING.md): 1.2e8 env-steps,
         # ~20 min on a quiet 2-core CPU; 2 epochs (the update is ~95 % of the FLOPs).
         p = ppo.PPOConfig(num_envs=512, unroll_length=32, num_minibatches=8, num_epochs=2,
-                          total_env_steps=120_000_000, gamma=0.995)
+                          total_env_steps=120_000_000, gamma=ASTER_GAMMA)
         return TrainConfig(ppo=p, iterations_per_call=10)
     if name == "smoke":
         p = ppo.PPOConfig(num_envs=32, unroll_length=16, num_minibatches=4, num_epochs=2,
