@@ -69,6 +69,20 @@ def rollout(demo):
     return np.asarray(obs), jax.device_get(last)
 
 
+def _float64_reference(net, params, obs):
+    """The deterministic action in float64 NumPy, straight from the flax parameters: an
+    independent check of both the JAX and the torch side (normalise, tanh MLP, tanh(mean))."""
+    x = np.asarray(obs, np.float64)
+    if net.normalize_observations:
+        x = (x - np.asarray(params.obs_stats.mean, np.float64)) / np.asarray(params.obs_stats.std, np.float64)
+    layers = params.policy["params"]
+    for i in range(len(net.hidden_sizes)):
+        x = np.tanh(x @ np.asarray(layers[f"hidden_{i}"]["kernel"], np.float64)
+                    + np.asarray(layers[f"hidden_{i}"]["bias"], np.float64))
+    out = x @ np.asarray(layers["out"]["kernel"], np.float64) + np.asarray(layers["out"]["bias"], np.float64)
+    return np.tanh(out[:, :net.action_size])
+
+
 def _torch(module, inputs):
     with torch.no_grad():
         return module(torch.from_numpy(np.asarray(inputs, np.float32))).numpy()
@@ -80,7 +94,11 @@ def test_torch_and_torchscript_match_jax_to_1e5_on_10000_sampled_observations(de
     obs = export.sample_observations(10_000, seed=11)
     expected = jax_act(obs)
     assert expected.std() > 0.3 and np.mean(np.abs(expected) > 0.99) > 0.01  # a non-trivial policy
+    # Each side against float64 first, so that a failure says which one drifted.
+    reference = _float64_reference(net, params, obs)
+    np.testing.assert_allclose(expected, reference, rtol=0, atol=TOL, err_msg="JAX vs float64")
     module = export.torch_policy(net, params, obs_scale=np.ones(37, np.float32))  # env-scaled input
+    np.testing.assert_allclose(_torch(module, obs), reference, rtol=0, atol=TOL, err_msg="torch vs float64")
     np.testing.assert_allclose(_torch(module, obs), expected, rtol=0, atol=TOL)
     scripted = torch.jit.script(module)
     scripted.save(str(tmp_path / "p.ts"))
