@@ -424,3 +424,64 @@ def test_n_first_is_validated():
         hdss.HDSSConfig(n_first=9)
     with pytest.raises(ValueError, match="retry_fraction"):
         hdss.HDSSConfig(retry_fraction=0.0)
+
+
+# ----------------------------------------------------------------------------- flip seeds (opt-in)
+
+
+def test_flip_seeds_start_near_upright_stay_feasible_and_replay_into_the_inverted_gate():
+    """``HDSSConfig.flip``: the history of an inverted gate is bent into a half-loop, so the
+    seed starts near upright instead of already inverted on the arc; the seeds stay exact
+    (cable, limits, goal) and the implied commands still fly into the gate."""
+    flip = dataclasses.replace(CFG, flip=1.0)
+    wp = jnp.array([0.5, -1.0, 3.0])
+    R = ROTS["inverted"]
+    keys = jax.random.split(jax.random.PRNGKey(21), 200)
+
+    def program(cfg, with_replay):
+        def one(k, rot):
+            traj = hdss.seed_trajectory(k, P, wp, rot, cfg, LO, HI)
+            if not with_replay:
+                return traj, None
+            states = hdss.replay(P, traj, "rate", n_extra=20)
+            return traj, hdss.traversal_check(P, states, wp, rot, cfg.K - traj.start)
+
+        run = jax.jit(jax.vmap(one, in_axes=(0, None)))
+        return lambda rot: _np(run(keys, rot))
+
+    run_flip, run_default = program(flip, True), program(CFG, False)
+    (tr_f, rep_f), (tr_0, _) = run_flip(R), run_default(R)
+    idx = np.arange(len(keys))
+
+    def tilt_at_seed(tr):
+        return np.degrees(np.arccos(np.clip(tr.rot[idx, tr.start, 2, 2], -1.0, 1.0)))
+
+    ok = tr_f.feasible
+    assert ok.mean() > 0.95  # measured 0.98 (per candidate ~0.35, 8 candidates)
+    # measured median 26 deg with flip, 149 deg without (the random snap barely turns it)
+    assert np.median(tilt_at_seed(tr_f)[ok]) < 60.0 and np.median(tilt_at_seed(tr_0)) > 120.0
+    assert np.median(CFG.K - tr_f.start[ok]) >= 40  # the half-loop is in the seed (measured 52 steps)
+    K = CFG.K
+    for i in np.nonzero(ok)[0]:
+        t = _valid_steps(tr_f, i)
+        assert tr_f.thrust[i, t].max() <= float(P.T_max) + 1e-4 and tr_f.thrust[i, t].min() >= 0.0
+        assert (np.abs(tr_f.omega_bar[i, t[:-1]]) <= np.asarray(P.omega_max) + 1e-4).all()
+        d = np.linalg.norm(tr_f.x_l[i, t] - tr_f.x_q[i, t], axis=-1) - float(P.l)
+        assert np.abs(d[tr_f.taut[i, t]]).max() < 1e-4 and d.max() <= 1e-4
+    err = np.degrees([so3.rotation_angle(np.asarray(R).T @ r) for r in tr_f.rot[ok, K]])
+    assert err.max() < 25.0  # goal attitude as before
+    z_lB = np.einsum("nij,ni->nj", tr_f.rot[ok, K], tr_f.x_l[ok, K] - tr_f.x_q[ok, K])[:, 2]
+    assert z_lB.max() < 0.0  # payload below the rotor plane at the gate
+    # the implied commands through the rate loop: measured 96.5 % traversals, median 2.8 cm
+    assert rep_f["traversed"][ok].mean() > 0.9, rep_f["traversed"][ok].mean()
+    # Upright gates are untouched: the same seeded trajectories with and without flip.
+    (a, _), b = run_flip(ROTS["upright"]), run_default(ROTS["upright"])[0]
+    for name in ("x_q", "v_l", "rot", "thrust_cmd", "start"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_flip_is_validated():
+    with pytest.raises(ValueError, match="flip"):
+        hdss.HDSSConfig(flip=1.5)
+    with pytest.raises(ValueError, match="flip_accel"):
+        hdss.HDSSConfig(flip_accel=(2.0, 1.0))

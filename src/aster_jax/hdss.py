@@ -23,7 +23,8 @@ Public API
 ``seed_trajectory(key, params, wp_pos, wp_rot, cfg, workspace_lo=None, workspace_hi=None)``
                  the ``Trajectory`` that ``seed_state`` (same key) seeds from: K+1 states,
                  K implied commands, index ``start`` the seed, index K the goal
-``candidate_trajectory(...)``  one draw without rejection (feasible-fraction measurements)
+``candidate_trajectory(...)``  one draw without rejection (feasible-fraction measurements);
+                 ``HDSSConfig.flip`` > 0 bends inverted-gate histories into a half-loop
 ``replay(params, traj, mode)``, ``traversal_check(...)``, ``attitude_error(R_B, R_T)``
                  open-loop replay of the implied commands in ``dynamics`` and its scoring
 
@@ -94,6 +95,20 @@ first-order motor lag and rate loop (``dynamics.step``), so the commands lead th
 tau_rate d omega/dt`` (``lead = False``: plain references); for ``step_force`` the implied
 thrust and moment ``I d omega/dt + omega x I omega``.
 
+Flip seeds (``HDSSConfig.flip``, off by default; not in the paper): with the random snap, the
+thrust axis of an inverted seed stays within ~20 deg of the gate's over the whole seed
+(measured: seeds start ~150 deg from upright, moving up at 7-12 m/s on a ballistic arc), so
+a policy never sees the rotation from upright into inverted flight that a track demands.
+For the share ``flip`` of inverted-gate candidates the goal's cable lies along the thrust
+axis and turns at ``pi / (K dt)`` about ``z_W x x_T``, and going back the payload snap
+tracks a reference whose cable axis keeps turning at that rate toward ``+z_W`` (a climb
+that pitches over into the gate; ``_flip_reference``). A uniform turn keeps the thrust
+along the cable, so the limits hold; everything else (flat map, phases, feasibility,
+seed) is as above. Measured at a 3 m gate: seeds start 26 deg from upright (median; 149
+without), per-candidate feasibility ~0.35, seeds feasible 98 %, replay traverses 96.5 %.
+Gates lower than ~2 m cut the history at the floor, so those seeds start part-way
+through the turn (median 54 deg at 2 m, 92 deg at 1 m).
+
 Measured (tests and notebook; CPU, float32, nominal vehicle, gates at 0.5-3 m): per-candidate
 feasible fraction ~0.68 (upright) / ~0.78 (inverted, workspace-truncated); seeds with 8
 candidates feasible > 99.9 %; taut constraint error < 3e-7 m; open-loop replay through the
@@ -101,6 +116,8 @@ rate loop reaches the waypoint within ~5 mm (median) and traverses the gate in >
 """
 
 from __future__ import annotations
+
+import math
 
 import dataclasses
 import jax
@@ -142,6 +159,11 @@ class HDSSConfig:
     eps_theta_deg: float = 25.0  # deg, attitude tolerance at the gate (paper Table I)
     min_steps: int = 20  # a truncated seed must lie at least this many steps before the goal
     lead: bool = True  # lead-compensate the implied commands for motor lag and rate loop
+    # Directed "flip" snap for inverted gates (off by default; not in the paper, see
+    # _flip_reference): the share of inverted-gate candidates whose payload snap tracks a
+    # half-loop, so that the seed starts near upright and its history contains the rotation.
+    flip: float = 0.0  # probability per inverted-gate candidate, in [0, 1]
+    flip_accel: tuple = (1.0, 2.0)  # |a_l - g| / g at the seed (cable force / m_l g)
 
     def __post_init__(self):
         if not 0.0 <= self.hdss_fraction <= 1.0:
@@ -156,6 +178,10 @@ class HDSSConfig:
             raise ValueError(f"min_steps must be in [2, K], got {self.min_steps}")
         if not 0.0 < self.tilt_max_deg < self.eps_theta_deg:
             raise ValueError("tilt_max_deg must be in (0, eps_theta_deg)")
+        if not 0.0 <= self.flip <= 1.0:
+            raise ValueError(f"flip must be in [0, 1], got {self.flip}")
+        if not (0.0 < self.flip_accel[0] <= self.flip_accel[1]):
+            raise ValueError(f"flip_accel must be 0 < lo <= hi, got {self.flip_accel}")
 
 
 @struct.dataclass
@@ -277,8 +303,12 @@ def _taylor_back(x, v, a, j, s, dt):
 # ----------------------------------------------------------------------------- goal
 
 
-def _sample_goal(key, params, wp_pos, wp_rot, cfg):
-    """Goal state at the waypoint: returns a dict of the payload flat state and more."""
+def _sample_goal(key, params, wp_pos, wp_rot, cfg, swing=None):
+    """Goal state at the waypoint: returns a dict of the payload flat state and more.
+    ``swing`` (optional ``(use, omega, A_seed)``): where ``use``, the cable turns at the
+    angular velocity ``omega`` (rad/s, world) instead of a random swing rate, and the
+    tension changes at the constant rate that takes ``|a_l - g|`` from ``A_seed`` (m/s^2)
+    ``K dt`` before the goal to the goal's (the flip reference, ``_flip_reference``)."""
     k_speed, k_dir, k_tilt, k_thr, k_rho, k_sw, k_swm, k_td, k_tdd = jax.random.split(key, 9)
     g = _g_vec(params)
     m_q, m_l, l = params.m_q, params.m_l, params.l
@@ -296,9 +326,13 @@ def _sample_goal(key, params, wp_pos, wp_rot, cfg):
     # Cable direction in a cone about -z_B (payload below the rotor plane).
     frame_down = so3.rot_from_z_and_heading(-z_B, x_T)
     rho = _cone(k_rho, frame_down, jnp.deg2rad(cfg.cable_cone_deg))
+    if swing is not None:  # flip: cable along the thrust axis, so that it turns uniformly
+        rho = jnp.where(swing[0], -z_B, rho)
     u = jax.random.normal(k_sw, (3,))
     u = _normalize(u - jnp.dot(u, rho) * rho)
     rho_dot = u * jax.random.uniform(k_swm, minval=0.0, maxval=cfg.swing_rate_max)
+    if swing is not None:
+        rho_dot = jnp.where(swing[0], jnp.cross(swing[1], rho), rho_dot)
 
     x_q = wp_pos
     x_l = x_q + l * rho
@@ -315,7 +349,11 @@ def _sample_goal(key, params, wp_pos, wp_rot, cfg):
 
     # Cable force N = ten * rho and its derivatives -> payload jerk and snap.
     ten_d = ten * jax.random.uniform(k_td, minval=-cfg.tension_rate, maxval=cfg.tension_rate)
+    if swing is not None:
+        ten_d = jnp.where(swing[0], (ten - m_l * swing[2]) / (cfg.K * cfg.dt), ten_d)
     ten_dd = ten * jax.random.uniform(k_tdd, minval=-cfg.tension_accel, maxval=cfg.tension_accel)
+    if swing is not None:  # flip: no tension acceleration (the reference's |a_l - g| is linear)
+        ten_dd = jnp.where(swing[0], 0.0, ten_dd)
     N_d = ten_d * rho + ten * rho_dot
     N_dd = ten_dd * rho + 2.0 * ten_d * rho_dot + ten * rho_ddot
     j_l = -(N_d + params.drag_l * a_l) / m_l
@@ -327,6 +365,57 @@ def _sample_goal(key, params, wp_pos, wp_rot, cfg):
 # ----------------------------------------------------------------------------- back-propagation
 
 
+def _loop_rate(cfg):
+    """Angular rate (rad/s) of the flip reference: half a turn over the K steps."""
+    return math.pi / (cfg.K * cfg.dt)
+
+
+def _flip_reference(params, wp_rot, goal, A1, cfg):
+    """Reference payload acceleration of a half-loop into an inverted gate, as a function
+    ``ref(tau) -> (a_l, j_l)`` of the time ``tau`` before the goal (``j_l`` forward in time).
+
+    Not in the paper: its random snap keeps the thrust axis of an inverted seed within ~20
+    deg of the gate's over the whole seed (measured: seeds start ~150 deg from upright,
+    already on the arc), so the rotation into inverted flight is never seeded. Here the
+    cable axis ``d = (a_l - g) / |a_l - g|`` (~ the thrust axis) turns, going back, at the
+    constant rate ``_loop_rate`` from the goal's (down) toward ``+z_W`` through ``+x_T``:
+    the half-loop of a climb that pitches over into the gate. The goal's cable already turns
+    at that rate (``_sample_goal(swing=...)``), and a uniform turn keeps the thrust along
+    the cable (its centripetal part ``l omega^2`` is along ``d``), so the thrust stays
+    within limits. ``|a_l - g|`` goes linearly from the goal's to ``A1`` (drawn in
+    ``flip_accel`` g) at the seed. The snap that makes the payload jerk follow this
+    reference's replaces the random snap (the goal's own jerk is blended in over ~10
+    steps); the flat map, the phase rules and the feasibility checks are unchanged, so the
+    seed is exact as before."""
+    g = _g_vec(params)
+    T = cfg.K * cfg.dt
+    x_h = _normalize(wp_rot[:, 0] * jnp.array([1.0, 1.0, 0.0]))
+    z_w = jnp.array([0.0, 0.0, 1.0])
+    n0 = goal["a_l"] - g
+    A0 = jnp.sqrt(jnp.sum(n0 * n0))
+    d0 = n0 / A0
+    theta0 = jnp.mod(jnp.arctan2(jnp.dot(d0, x_h), jnp.dot(d0, z_w)), 2.0 * jnp.pi)  # ~pi: down
+    perp0 = d0 - jnp.dot(d0, z_w) * z_w - jnp.dot(d0, x_h) * x_h
+    r_in = jnp.sqrt(jnp.maximum(1.0 - jnp.sum(perp0 * perp0), 0.0))
+    w = _loop_rate(cfg)
+
+    def a_ref(tau):
+        x = jnp.clip(tau / T, 0.0, 1.0)
+        theta = theta0 - w * tau
+        d = r_in * (jnp.cos(theta) * z_w + jnp.sin(theta) * x_h) + perp0  # unit: r_in^2 + |perp0|^2 = 1
+        return g + (A0 * (1.0 - x) + A1 * x) * d
+
+    h = 0.5 * cfg.dt
+    j_goal = -(a_ref(h) - a_ref(0.0)) / h
+    j_mismatch = goal["j_l"] - j_goal  # decays over ~10 steps
+
+    def ref(tau):
+        j = -(a_ref(tau + h) - a_ref(tau - h)) / (2.0 * h)  # forward-time derivative
+        return a_ref(tau), j + j_mismatch * jnp.exp(-tau / (10.0 * cfg.dt))
+
+    return ref
+
+
 def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi, with_records):
     """Goal sample and K steps back. Returns ``(final carry, goal carry, records, goal)``;
     the final carry is the seed (the carry freezes when the back-propagation stops) and holds
@@ -336,7 +425,17 @@ def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi
     m_q, m_l, l = params.m_q, params.m_l, params.l
     m_tot = m_q + m_l
     g = _g_vec(params)
-    goal = _sample_goal(k_goal, params, wp_pos, wp_rot, cfg)
+    swing = None
+    if cfg.flip > 0.0:  # static: the default program has no flip branch at all
+        k_use, k_flip = jax.random.split(jax.random.fold_in(key, 7))
+        use_flip = (wp_rot[2, 2] < 0.0) & (jax.random.uniform(k_use) < cfg.flip)
+        e_y = _normalize(jnp.cross(jnp.array([0.0, 0.0, 1.0]), wp_rot[:, 0] * jnp.array([1.0, 1.0, 0.0])))
+        A_seed = params.g * jax.random.uniform(jax.random.fold_in(k_flip, 1), minval=cfg.flip_accel[0],
+                                               maxval=cfg.flip_accel[1])
+        swing = (use_flip, _loop_rate(cfg) * e_y, A_seed)
+    goal = _sample_goal(k_goal, params, wp_pos, wp_rot, cfg, swing)
+    if cfg.flip > 0.0:
+        flip_ref = _flip_reference(params, wp_rot, goal, A_seed, cfg)
     if workspace_lo is not None:
         lo, hi = jnp.asarray(workspace_lo, jnp.float32), jnp.asarray(workspace_hi, jnp.float32)
     s_target = jax.random.uniform(k_snap, (3,), minval=-cfg.snap_max, maxval=cfg.snap_max)
@@ -359,10 +458,15 @@ def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi
         n_steps=jnp.array(0, jnp.int32), stretched=jnp.array(False),
     )
 
-    def back_step(c, _):
+    def back_step(c, n):
         # --- taut candidate
         s_new = c["s_l"] + (s_target - c["s_l"]) * (dt / cfg.snap_tau)  # snap at t-1
         s_int = 0.5 * (c["s_l"] + s_new)  # constant snap over [t-1, t]
+        if cfg.flip > 0.0:  # the snap that brings the jerk onto the reference at t-1
+            _, j_ref = flip_ref((n + 1.0) * dt)
+            s_flip = (c["j_l"] - j_ref) / dt
+            s_new = jnp.where(use_flip, s_flip, s_new)
+            s_int = jnp.where(use_flip, s_flip, s_int)
         xl_t, vl_t, al_t, jl_t = _taylor_back(c["x_l"], c["v_l"], c["a_l"], c["j_l"], s_int, dt)
         xq_t, vq_t, aq_t, ten_t = _flat_taut(params, xl_t, vl_t, al_t, jl_t, s_new)
         # --- switch to slack here (going back) when the cable force would vanish
@@ -417,7 +521,7 @@ def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi
         rec = (_record(new), jnp.where(frozen, 0.0, omega_bar), frozen) if with_records else None
         return new, rec
 
-    final, recs = jax.lax.scan(back_step, carry0, None, length=K)
+    final, recs = jax.lax.scan(back_step, carry0, jnp.arange(K, dtype=jnp.float32))
     return final, carry0, recs, goal
 
 
