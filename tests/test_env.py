@@ -369,3 +369,35 @@ def test_p_inverted_after_seed_sets_the_waypoint_after_an_hdss_seed():
     assert np.all(np.asarray(st0.wp_rot[:, :, 2, 2]) > 0.99)
     with pytest.raises(ValueError, match="p_inverted_after_seed"):
         EnvConfig(p_inverted_after_seed=1.5)
+
+
+def test_attitude_shaping_is_off_by_default_and_a_potential_difference_when_on():
+    from aster_jax.env import attitude_potential
+
+    cfg = HOVER_CFG.replace(shaping_attitude=5.0, shaping_sigma=1.0)
+    gate = so3.rot_z(jnp.float32(0.0))
+    # 90 deg off the gate's attitude, 0.5 m from it: 5 * (1 - 1/2) * exp(-0.5) = 1.51633
+    phi = attitude_potential(cfg, jnp.array([0.5, 0.0, 2.0]), so3.rot_x(jnp.float32(math.pi / 2)),
+                             jnp.array([0.0, 0.0, 2.0]), gate)
+    assert float(phi) == pytest.approx(5.0 * 0.5 * math.exp(-0.5), rel=1e-5)
+    env_on, env_off = AsterEnv(cfg), HOVER_ENV
+    s_on = jax.jit(env_on.reset)(jax.random.PRNGKey(4))
+    s_off = jax.jit(env_off.reset)(jax.random.PRNGKey(4))
+    a = jnp.array([0.2, 0.3, -0.1, 0.0])
+    n_on, n_off = jax.jit(env_on.step)(s_on, a), jax.jit(env_off.step)(s_off, a)
+    assert float(n_off.metrics["reward/shaping"]) == 0.0
+    ps0, ps1 = s_on.pipeline_state, n_on.pipeline_state
+    expected = (attitude_potential(cfg, ps1.sys.x_q, so3.quat_to_rot(ps1.sys.quat), ps1.wp_pos[0], ps1.wp_rot[0])
+                - attitude_potential(cfg, ps0.sys.x_q, so3.quat_to_rot(ps0.sys.quat), ps0.wp_pos[0], ps0.wp_rot[0]))
+    assert float(n_on.metrics["reward/shaping"]) == pytest.approx(float(expected), abs=1e-6)
+    assert float(n_on.reward - n_off.reward) == pytest.approx(float(expected), abs=1e-5)  # same draws otherwise
+    # A termination loses the whole potential: push the quadrotor under the floor.
+    low = s_on.replace(pipeline_state=ps0.replace(sys=ps0.sys.replace(x_q=ps0.sys.x_q.at[2].set(0.101),
+                                                                       v_q=jnp.array([0.0, 0.0, -5.0]))))
+    n_low = jax.jit(env_on.step)(low, a)
+    assert float(n_low.metrics["crash"]) == 1.0
+    phi_low = attitude_potential(cfg, low.pipeline_state.sys.x_q, so3.quat_to_rot(ps0.sys.quat), ps0.wp_pos[0],
+                                 ps0.wp_rot[0])
+    assert float(n_low.metrics["reward/shaping"]) == pytest.approx(-float(phi_low), abs=1e-6)
+    with pytest.raises(ValueError, match="shaping_attitude"):
+        HOVER_CFG.replace(shaping_attitude=-1.0)

@@ -154,6 +154,15 @@ class EnvConfig:
     """probability that the waypoint after an HDSS-seeded one is inverted, so that entering an
     inverted gate from flight is practised right after the seeded traversal (None: p_inverted;
     later waypoints always use p_inverted)."""
+    shaping_attitude: float = 0.0
+    """lambda of an opt-in potential-based attitude shaping (not in the paper; 0: off):
+    ``Phi = lambda (1 - theta_err / pi) exp(-|dx_q1| / shaping_sigma)`` for the current
+    waypoint, reward ``+= Phi(s') - Phi(s)`` (``Phi = 0`` after a termination, so a crash
+    near the gate also loses ``Phi``), logged as ``reward/shaping``. It rewards turning
+    toward the gate's attitude while approaching it; over an episode it sums to
+    ``Phi(last) - Phi(first)``, so it does not change which policy is optimal."""
+    shaping_sigma: float = 1.0
+    """m, distance scale of the attitude shaping."""
     dynamics: Any = ()
     """overrides of ``DynamicsParams.nominal`` as a mapping, e.g. ``{"m_l": 0.042}``."""
     randomize: Any = (("l", 0.2), ("m_l", 0.2))
@@ -244,7 +253,9 @@ def _validate(cfg: EnvConfig) -> None:
                  "wp_offset_xy", "wp_region_xy", "heading_noise_deg"):
         if not number(getattr(cfg, name)) or getattr(cfg, name) < 0:
             fail(name, "must be a finite number >= 0")
-    for name in ("L", "episode_length_s"):
+    if not number(cfg.shaping_attitude) or cfg.shaping_attitude < 0:
+        fail("shaping_attitude", "must be a finite number >= 0")
+    for name in ("L", "episode_length_s", "shaping_sigma"):
         if not number(getattr(cfg, name)) or getattr(cfg, name) <= 0:
             fail(name, "must be a finite number > 0")
     if not number(cfg.eps_theta) or not 0 < cfg.eps_theta <= 180:
@@ -379,6 +390,13 @@ def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
     return jnp.nan_to_num(obs, nan=0.0, posinf=1e3, neginf=-1e3)
 
 
+def attitude_potential(cfg: EnvConfig, x_q, rot_B, wp_pos, wp_rot) -> jax.Array:
+    """The shaping potential (in [0, lambda]) of ``EnvConfig.shaping_attitude``."""
+    dist = jnp.sqrt(jnp.sum((x_q - wp_pos) ** 2))
+    theta = attitude_error(rot_B, wp_rot)
+    return cfg.shaping_attitude * (1.0 - theta / math.pi) * jnp.exp(-dist / cfg.shaping_sigma)
+
+
 def _finite(sys: SystemState) -> jax.Array:
     leaves = (sys.x_q, sys.v_q, sys.quat, sys.omega, sys.x_l, sys.v_l, sys.thrust)
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
@@ -487,6 +505,13 @@ class AsterEnv(brax_base.Env):
         terminated = crashed | completed
         truncated = (t1 >= s.t_limit) & ~terminated
         done = terminated | truncated
+        if cfg.shaping_attitude > 0.0:  # static: no shaping code in the default program
+            phi0 = attitude_potential(cfg, s.sys.x_q, so3.quat_to_rot(s.sys.quat), s.wp_pos[0], s.wp_rot[0])
+            phi1 = attitude_potential(cfg, sys1.x_q, R, wp_pos[0], wp_rot[0])
+            terms["reward/shaping"] = jnp.where(terminated, 0.0, phi1) - phi0
+            reward = reward + terms["reward/shaping"]
+        else:
+            terms["reward/shaping"] = jnp.zeros((), jnp.float32)
         s1 = s.replace(sys=sys1, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=n1, prev_action=a, t=t1)
         obs1 = observation(cfg, s1)
         s_out, obs_out = self._auto_reset(done, (s.rng, s.track), (s1, obs1))
@@ -532,7 +557,7 @@ class AsterEnv(brax_base.Env):
     @staticmethod
     def metric_names() -> tuple:
         return (
-            "reward/target", "reward/safe", "reward/crash", "reward/smooth", "traversals",
+            "reward/target", "reward/safe", "reward/crash", "reward/smooth", "reward/shaping", "traversals",
             "inverted_traversals", "traversal_dist", "traversal_att_err_deg", "payload_above_rotor_time",
             "cable_slack_time", "speed_per_step", "crash", "crash/quad_ground", "crash/quad_wall",
             "crash/payload_ground", "crash/payload_wall", "crash/nonfinite", "terminated", "truncated",

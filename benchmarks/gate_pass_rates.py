@@ -1,0 +1,65 @@
+"""Where random tracks fail: the pass rate of each kind of gate, from an eval's metrics.csv.
+
+``aster-jax eval POLICY --track random`` writes one row per track with the number of
+waypoints passed; the first gate not passed is where the flight ended. This regenerates the
+same tracks (``evaluate.random_tracks``, same count and seed 0, the paper's sampler) and
+counts, for every gate a policy reached, whether it was passed, by kind: ``I`` inverted,
+``U`` upright, after an inverted (``<-I``) or upright (``<-U``) gate, or first (``<-start``,
+from the hover start 1 m behind it); and the inverted gates by height.
+
+    .venv/bin/aster-jax eval results/policy --track random --no-figure --out /tmp/ev
+    .venv/bin/python benchmarks/gate_pass_rates.py /tmp/ev/metrics.csv
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import sys
+
+import numpy as np
+
+from aster_jax import evaluate
+from aster_jax import tracks as tr
+
+
+def gate_pass_rates(rows: list[dict], n_waypoints: int = 10, seed: int = 0):
+    """``(by_kind, by_height)``: ``{kind: (failed, reached)}`` and ``{height: (failed, reached)}``
+    for inverted gates (heights rounded to 0.5 m)."""
+    tracks = evaluate.random_tracks(len(rows), n_waypoints, seed=seed)
+    failed, reached = collections.Counter(), collections.Counter()
+    h_failed, h_reached = collections.Counter(), collections.Counter()
+    for row, t in zip(rows, tracks):
+        k = int(row["waypoints_passed"])
+        inv = np.asarray(tr.is_inverted(t.rot))
+        for i in range(min(k + 1, n_waypoints)):
+            before = "start" if i == 0 else ("I" if inv[i - 1] else "U")
+            kind = ("I" if inv[i] else "U") + "<-" + before
+            reached[kind] += 1
+            h = round(float(t.pos[i][2]) * 2) / 2
+            if inv[i]:
+                h_reached[h] += 1
+            if i == k:
+                failed[kind] += 1
+                if inv[i]:
+                    h_failed[h] += 1
+    return ({k: (failed[k], reached[k]) for k in sorted(reached)},
+            {h: (h_failed[h], h_reached[h]) for h in sorted(h_reached)})
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        raise SystemExit(__doc__)
+    rows = [r for r in csv.DictReader(open(argv[0])) if r["track"].startswith("random-")]
+    by_kind, by_height = gate_pass_rates(rows)
+    print(f"{len(rows)} random tracks; gate kind: passed / reached")
+    for kind, (f, n) in by_kind.items():
+        print(f"  {kind:9s} {n - f:4d} / {n:4d}  ({(n - f) / n:.0%})")
+    print("inverted gates by height: passed / reached")
+    for h, (f, n) in by_height.items():
+        print(f"  z ~ {h:.1f} m: {n - f} / {n}")
+
+
+if __name__ == "__main__":
+    main()
