@@ -399,13 +399,15 @@ def test_two_round_seed_equals_drawing_all_candidates_at_once():
     two_round = hdss.HDSSConfig()  # n_first = 2 of 8
     assert two_round.n_first < two_round.n_candidates
     keys = jax.random.split(jax.random.PRNGKey(11), 256)
+    wp = jnp.array([0.0, 0.0, 2.5])
+    # One compiled program per config, the gate rotation an argument (4 compiles in all).
+    batched = {name: jax.jit(jax.vmap(lambda k, r, cfg=cfg: hdss.seed_state(k, params, wp, r, cfg), in_axes=(0, None)))
+               for name, cfg in (("one", one_round), ("two", two_round),
+                                 ("first", dataclasses.replace(two_round, n_candidates=2)))}
+    single = jax.jit(lambda k, r: hdss.seed_state(k, params, wp, r, two_round))
     for wp_rot in (jnp.eye(3), jnp.diag(jnp.array([1.0, -1.0, -1.0]))):
-        wp = jnp.array([0.0, 0.0, 2.5])
-        f = lambda cfg: jax.jit(jax.vmap(lambda k: hdss.seed_state(k, params, wp, wp_rot, cfg)))(keys)  # noqa: E731
-        a, b = f(one_round), f(two_round)
+        a, b, first = (batched[n](keys, wp_rot) for n in ("one", "two", "first"))
         # the second round actually ran for some seeds, and it rescued most of them
-        first = jax.jit(jax.vmap(lambda k: hdss.seed_state(
-            k, params, wp, wp_rot, dataclasses.replace(two_round, n_candidates=2))))(keys)
         assert 0.02 < float(1.0 - first.feasible.mean()) < 0.6
         assert float(b.feasible.mean()) > float(first.feasible.mean())
         np.testing.assert_array_equal(np.asarray(a.feasible), np.asarray(b.feasible))
@@ -414,7 +416,7 @@ def test_two_round_seed_equals_drawing_all_candidates_at_once():
         # unbatched path (lax.cond) on a few keys, including failures of the first round
         idx = np.concatenate([np.nonzero(~np.asarray(first.feasible))[0][:3], [0, 1]])
         for i in idx:
-            c = jax.jit(lambda k: hdss.seed_state(k, params, wp, wp_rot, two_round))(keys[i])
+            c = single(keys[i], wp_rot)
             np.testing.assert_allclose(np.asarray(c.state.x_q), np.asarray(a.state.x_q[i]), atol=1e-6)
             assert bool(c.feasible) == bool(a.feasible[i])
 
