@@ -44,6 +44,7 @@ if __name__ == "__main__" and "XLA_FLAGS" not in os.environ:
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P  # noqa: E402
 
 from aster_jax import hdss  # noqa: E402
@@ -81,8 +82,6 @@ def check_sharding(env: AsterEnv, n_dev: int, n_env: int = 64, n_steps: int = 60
     envs (random actions, resets included) split over ``n_dev`` devices against one vmapped
     batch on one device, from the same state with the same actions. Returns the largest
     observation difference; raises if any observation, reward or done differs beyond 1e-5."""
-    import numpy as np
-
     keys = jax.random.split(jax.random.PRNGKey(5), n_env)
     actions = jax.random.uniform(jax.random.PRNGKey(6), (n_steps, n_env, 4), minval=-1.0, maxval=1.0)
 

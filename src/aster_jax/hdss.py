@@ -371,8 +371,9 @@ def _loop_rate(cfg):
 
 
 def _flip_reference(params, wp_rot, goal, A1, cfg):
-    """Reference payload acceleration of a half-loop into an inverted gate, as a function
-    ``ref(tau) -> (a_l, j_l)`` of the time ``tau`` before the goal (``j_l`` forward in time).
+    """Reference payload jerk of a half-loop into an inverted gate, as a function
+    ``jerk_ref(tau) -> j_l`` of the time ``tau`` before the goal (forward-time derivative of
+    the reference acceleration ``a_ref`` below).
 
     Not in the paper: its random snap keeps the thrust axis of an inverted seed within ~20
     deg of the gate's over the whole seed (measured: seeds start ~150 deg from upright,
@@ -409,11 +410,11 @@ def _flip_reference(params, wp_rot, goal, A1, cfg):
     j_goal = -(a_ref(h) - a_ref(0.0)) / h
     j_mismatch = goal["j_l"] - j_goal  # decays over ~10 steps
 
-    def ref(tau):
+    def jerk_ref(tau):
         j = -(a_ref(tau + h) - a_ref(tau - h)) / (2.0 * h)  # forward-time derivative
-        return a_ref(tau), j + j_mismatch * jnp.exp(-tau / (10.0 * cfg.dt))
+        return j + j_mismatch * jnp.exp(-tau / (10.0 * cfg.dt))
 
-    return ref
+    return jerk_ref
 
 
 def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi, with_records):
@@ -435,7 +436,7 @@ def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi
         swing = (use_flip, _loop_rate(cfg) * e_y, A_seed)
     goal = _sample_goal(k_goal, params, wp_pos, wp_rot, cfg, swing)
     if cfg.flip > 0.0:
-        flip_ref = _flip_reference(params, wp_rot, goal, A_seed, cfg)
+        flip_jerk = _flip_reference(params, wp_rot, goal, A_seed, cfg)
     if workspace_lo is not None:
         lo, hi = jnp.asarray(workspace_lo, jnp.float32), jnp.asarray(workspace_hi, jnp.float32)
     s_target = jax.random.uniform(k_snap, (3,), minval=-cfg.snap_max, maxval=cfg.snap_max)
@@ -463,7 +464,7 @@ def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi
         s_new = c["s_l"] + (s_target - c["s_l"]) * (dt / cfg.snap_tau)  # snap at t-1
         s_int = 0.5 * (c["s_l"] + s_new)  # constant snap over [t-1, t]
         if cfg.flip > 0.0:  # the snap that brings the jerk onto the reference at t-1
-            _, j_ref = flip_ref((n + 1.0) * dt)
+            j_ref = flip_jerk((n + 1.0) * dt)
             s_flip = (c["j_l"] - j_ref) / dt
             s_new = jnp.where(use_flip, s_flip, s_new)
             s_int = jnp.where(use_flip, s_flip, s_int)
