@@ -56,6 +56,7 @@ def test_config_defaults_are_paper_table_1():
     ("L", -1.0), ("eps_theta", 0.0), ("sigma_p", -0.1), ("k_q", (4.0, 0.0, 3.0)), ("p_inverted", 1.5),
     ("episode_length_s", 0.0), ("workspace_hi", (8.0, 8.0, 0.0)), ("wp_height", (0.5, 9.0)),
     ("randomize", {"m_l": 1.2}), ("randomize", {"nope": 0.1}), ("dynamics", {"m_x": 1.0}),
+    ("eps_inverted_start", 10.0), ("eps_inverted_start", 190.0),
 ])
 def test_config_refuses_invalid_values_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -116,7 +117,8 @@ def test_each_reward_term_logged_and_summed_in_step():
 # ----------------------------------------------------------------------------- traversal
 
 
-def crossing(offset_y=0.0, roll_deg=0.0, backwards=False, inverted_gate=False, yaw_deg=30.0):
+def crossing(offset_y=0.0, roll_deg=0.0, backwards=False, inverted_gate=False, yaw_deg=30.0, step=step_1,
+             reset=reset_1, clock=0):
     """One step across a gate at (1, 2, 2) with heading yaw_deg: start 1 cm before the plane
     moving 2 m/s along x_T (or 1 cm after it moving -x_T), offset_y along y_T, body rolled
     about x_T by roll_deg relative to the gate frame. Returns the stepped state."""
@@ -127,9 +129,10 @@ def crossing(offset_y=0.0, roll_deg=0.0, backwards=False, inverted_gate=False, y
     sign = -1.0 if backwards else 1.0
     x_q = wp - sign * 0.01 * x_t + offset_y * y_t
     rot_B = so3.rot_z(yaw) @ so3.rot_x(jnp.float32(math.radians(roll_deg)))
-    s = scripted(reset_1(jax.random.PRNGKey(1)), x_q, sign * 2.0 * x_t, rot_B, wp, gate,
+    s = scripted(reset(jax.random.PRNGKey(1)), x_q, sign * 2.0 * x_t, rot_B, wp, gate,
                  next_pos=wp + 2.0 * x_t, next_rot=gate)
-    return step_1(s, jnp.asarray(HOVER_ACTION)), s
+    s = s.replace(pipeline_state=s.pipeline_state.replace(clock=jnp.int32(clock)))
+    return step(s, jnp.asarray(HOVER_ACTION)), s
 
 
 @pytest.mark.parametrize("offset, expected", [(0.0, 1.0), (0.7, 1.0), (0.8, 0.0)])
@@ -401,3 +404,43 @@ def test_attitude_shaping_is_off_by_default_and_a_potential_difference_when_on()
     assert float(n_low.metrics["reward/shaping"]) == pytest.approx(-float(phi_low), abs=1e-6)
     with pytest.raises(ValueError, match="shaping_attitude"):
         HOVER_CFG.replace(shaping_attitude=-1.0)
+
+
+def test_inverted_tolerance_curriculum_shrinks_linearly_and_only_for_inverted_training_gates():
+    from aster_jax.env import eps_for_waypoint
+
+    cfg = HOVER_CFG.replace(eps_inverted_start=180.0, eps_curriculum_steps=100)
+    inv, up = so3.rot_x(jnp.float32(math.pi)), jnp.eye(3)
+    # eps = 25 + (180 - 25) (1 - clock / 100): 180, 102.5, 71.5, 25, 25 deg
+    for clock, want in [(0, 180.0), (50, 102.5), (70, 71.5), (100, 25.0), (10**6, 25.0)]:
+        assert float(eps_for_waypoint(cfg, inv, jnp.int32(clock))) == pytest.approx(want, abs=1e-4)
+        assert float(eps_for_waypoint(cfg, up, jnp.int32(clock))) == 25.0
+    assert float(eps_for_waypoint(HOVER_CFG, inv, jnp.int32(0))) == 25.0  # off by default
+    with pytest.raises(ValueError, match="eps_curriculum_steps"):
+        HOVER_CFG.replace(eps_inverted_start=90.0)
+
+    env = AsterEnv(cfg)
+    step, reset = jax.jit(env.step), jax.jit(env.reset)
+    # An inverted gate crossed 100 deg off (roll 80 deg from upright): counted while eps > 100.
+    for clock, want in [(0, 1.0), (50, 1.0), (70, 0.0), (100, 0.0)]:
+        out, _ = crossing(inverted_gate=True, roll_deg=80.0, step=step, reset=reset, clock=clock)
+        assert float(out.metrics["inverted_traversals"]) == want, clock
+        assert float(out.metrics["inverted_traversals_strict"]) == 0.0
+        assert int(out.pipeline_state.clock) == clock + 1
+    # Within eps_theta it is also a strict traversal; an upright gate 30 deg off never counts.
+    out, _ = crossing(inverted_gate=True, roll_deg=170.0, step=step, reset=reset, clock=0)
+    assert float(out.metrics["inverted_traversals_strict"]) == 1.0
+    out, _ = crossing(roll_deg=30.0, step=step, reset=reset, clock=0)
+    assert float(out.metrics["traversals"]) == 0.0
+    # Evaluation (track mode) keeps eps_theta whatever the clock.
+    from aster_jax import tracks as tr
+    track_env = AsterEnv(cfg, track=tr.named_track("ribbon"))
+    out, _ = crossing(inverted_gate=True, roll_deg=80.0, step=jax.jit(track_env.step),
+                      reset=jax.jit(track_env.reset), clock=0)
+    assert float(out.metrics["traversals"]) == 0.0
+    # The clock runs on across an episode end (truncation after 1 step).
+    short = AsterEnv(cfg.replace(episode_length_s=0.01))
+    s = jax.jit(short.reset)(jax.random.PRNGKey(2))
+    s = s.replace(pipeline_state=s.pipeline_state.replace(clock=jnp.int32(41)))
+    s = jax.jit(short.step)(s, jnp.asarray(HOVER_ACTION))
+    assert float(s.done) == 1.0 and int(s.pipeline_state.t) == 0 and int(s.pipeline_state.clock) == 42

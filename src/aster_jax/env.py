@@ -163,6 +163,17 @@ class EnvConfig:
     ``Phi(last) - Phi(first)``, so it does not change which policy is optimal."""
     shaping_sigma: float = 1.0
     """m, distance scale of the attitude shaping."""
+    eps_inverted_start: Optional[float] = None
+    """deg, opt-in curriculum on the attitude tolerance of INVERTED training waypoints (not in
+    the paper; None: off): it starts at this value and shrinks linearly to ``eps_theta`` over
+    ``eps_curriculum_steps`` steps of each environment (its ``AsterState.clock``, which
+    counts every step since the environment's first reset, across episodes). A traversal of
+    an inverted gate near the start of training then needs only a partial turn toward
+    ``z_T``; the reward's ``lambda_2 exp(-sigma_theta theta_err)`` term still pays for a
+    closer turn. Upright waypoints and evaluation (track mode) always use ``eps_theta``."""
+    eps_curriculum_steps: int = 0
+    """steps PER ENVIRONMENT of the curriculum (the run's env-steps / num_envs); > 0 when
+    ``eps_inverted_start`` is set."""
     dynamics: Any = ()
     """overrides of ``DynamicsParams.nominal`` as a mapping, e.g. ``{"m_l": 0.042}``."""
     randomize: Any = (("l", 0.2), ("m_l", 0.2))
@@ -260,6 +271,12 @@ def _validate(cfg: EnvConfig) -> None:
             fail(name, "must be a finite number > 0")
     if not number(cfg.eps_theta) or not 0 < cfg.eps_theta <= 180:
         fail("eps_theta", "must be in (0, 180] degrees")
+    if cfg.eps_inverted_start is not None:
+        if not number(cfg.eps_inverted_start) or not cfg.eps_theta <= cfg.eps_inverted_start <= 180:
+            fail("eps_inverted_start", "must be None or in [eps_theta, 180] degrees")
+        if not isinstance(cfg.eps_curriculum_steps, (int, np.integer)) or isinstance(cfg.eps_curriculum_steps, bool) \
+                or not 0 < cfg.eps_curriculum_steps < 2 ** 31:
+            fail("eps_curriculum_steps", "must be an integer number of steps per environment > 0")
     if not number(cfg.p_inverted) or not 0 <= cfg.p_inverted <= 1:
         fail("p_inverted", "must be a probability in [0, 1]")
     if cfg.heading_noise_deg > 180:
@@ -314,6 +331,7 @@ class AsterState:
     t_limit: jax.Array  # () int32, time limit of this episode in steps
     rng: jax.Array  # (2,) uint32 PRNG key, this environment's key chain
     is_hdss: jax.Array  # () bool, this episode started from an HDSS seed
+    clock: jax.Array  # () int32, steps of this environment since its first reset (kept across episodes)
     track: Optional[tr.TrackArrays] = None  # evaluation mode: the track being flown
 
 
@@ -330,11 +348,22 @@ def attitude_error(rot_B: jax.Array, wp_rot: jax.Array) -> jax.Array:
     return so3.rotation_angle(wp_rot.T @ rot_B)
 
 
-def traversal(cfg: EnvConfig, x_prev, x_new, rot_B_new, wp_pos, wp_rot):
+def eps_for_waypoint(cfg: EnvConfig, wp_rot, clock) -> jax.Array:
+    """Attitude tolerance (deg) of a training waypoint at the environment's step ``clock``:
+    ``eps_theta``, or for an inverted gate under the curriculum ``EnvConfig.eps_inverted_start``
+    shrinking linearly to ``eps_theta`` over ``eps_curriculum_steps``."""
+    if cfg.eps_inverted_start is None:
+        return jnp.asarray(cfg.eps_theta, jnp.float32)
+    frac = jnp.clip(1.0 - clock.astype(jnp.float32) / cfg.eps_curriculum_steps, 0.0, 1.0)
+    eps_inv = cfg.eps_theta + (cfg.eps_inverted_start - cfg.eps_theta) * frac
+    return jnp.where(wp_rot[2, 2] < 0.0, eps_inv, cfg.eps_theta)
+
+
+def traversal(cfg: EnvConfig, x_prev, x_new, rot_B_new, wp_pos, wp_rot, eps_deg=None):
     """Traversal of a waypoint during one step (SPEC §2).
 
     Plane crossing: ``(x_q - x_wp) . x_T`` goes from <= 0 (before the step) to > 0 (after),
-    with ``|x_q - x_wp| < L`` and ``theta_err < eps_theta`` after the step.
+    with ``|x_q - x_wp| < L`` and ``theta_err < eps_theta`` (or ``eps_deg``) after the step.
     Returns ``(traversed, distance, theta_err)`` (bool, m, rad).
     """
     x_t = wp_rot[:, 0]
@@ -342,7 +371,8 @@ def traversal(cfg: EnvConfig, x_prev, x_new, rot_B_new, wp_pos, wp_rot):
     after = jnp.dot(x_new - wp_pos, x_t)
     dist = jnp.sqrt(jnp.sum((x_new - wp_pos) ** 2))
     theta = attitude_error(rot_B_new, wp_rot)
-    ok = (before <= 0.0) & (after > 0.0) & (dist < cfg.L) & (theta < math.radians(cfg.eps_theta))
+    eps = math.radians(cfg.eps_theta) if eps_deg is None else jnp.deg2rad(eps_deg)
+    ok = (before <= 0.0) & (after > 0.0) & (dist < cfg.L) & (theta < eps)
     return ok, dist, theta
 
 
@@ -474,7 +504,9 @@ class AsterEnv(brax_base.Env):
         R = so3.quat_to_rot(sys1.quat)
 
         # Task.
-        trav, dist, theta = traversal(cfg, s.sys.x_q, sys1.x_q, R, s.wp_pos[0], s.wp_rot[0])
+        curriculum = cfg.eps_inverted_start is not None and not self.track_mode  # static
+        eps = eps_for_waypoint(cfg, s.wp_rot[0], s.clock) if curriculum else None
+        trav, dist, theta = traversal(cfg, s.sys.x_q, sys1.x_q, R, s.wp_pos[0], s.wp_rot[0], eps)
         z_lB = jnp.dot(R[:, 2], sys1.x_l - sys1.x_q)
         finite = _finite(sys1)
         q_out = outside_workspace(sys1.x_q, self._lo, self._hi)
@@ -512,9 +544,11 @@ class AsterEnv(brax_base.Env):
             reward = reward + terms["reward/shaping"]
         else:
             terms["reward/shaping"] = jnp.zeros((), jnp.float32)
-        s1 = s.replace(sys=sys1, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=n1, prev_action=a, t=t1)
+        s1 = s.replace(sys=sys1, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=n1, prev_action=a, t=t1,
+                       clock=s.clock + 1)
         obs1 = observation(cfg, s1)
         s_out, obs_out = self._auto_reset(done, (s.rng, s.track), (s1, obs1))
+        s_out = s_out.replace(clock=s1.clock)  # the clock runs on across episodes
 
         inv = s.wp_rot[0][2, 2] < 0.0
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
@@ -523,6 +557,7 @@ class AsterEnv(brax_base.Env):
         metrics.update({
             "traversals": f32(trav),
             "inverted_traversals": f32(trav & inv),
+            "inverted_traversals_strict": f32(trav & inv & (theta < math.radians(cfg.eps_theta))),
             "traversal_dist": jnp.where(trav, dist, 0.0),
             "traversal_att_err_deg": jnp.where(trav, jnp.rad2deg(theta), 0.0),
             "payload_above_rotor_time": f32(z_lB > 0.0) * self.dt,
@@ -558,7 +593,7 @@ class AsterEnv(brax_base.Env):
     def metric_names() -> tuple:
         return (
             "reward/target", "reward/safe", "reward/crash", "reward/smooth", "reward/shaping", "traversals",
-            "inverted_traversals", "traversal_dist", "traversal_att_err_deg", "payload_above_rotor_time",
+            "inverted_traversals", "inverted_traversals_strict", "traversal_dist", "traversal_att_err_deg", "payload_above_rotor_time",
             "cable_slack_time", "speed_per_step", "crash", "crash/quad_ground", "crash/quad_wall",
             "crash/payload_ground", "crash/payload_wall", "crash/nonfinite", "terminated", "truncated",
             "track_completed", "completion_time",
@@ -612,7 +647,8 @@ class AsterEnv(brax_base.Env):
         s = AsterState(
             sys=sys, params=params, wp_pos=wp_pos.astype(jnp.float32), wp_rot=wp_rot.astype(jnp.float32),
             n_traversed=jnp.zeros((), jnp.int32), prev_action=jnp.clip(a_prev, -1.0, 1.0).astype(jnp.float32),
-            t=jnp.zeros((), jnp.int32), t_limit=t_limit, rng=k_next, is_hdss=is_hdss, track=track,
+            t=jnp.zeros((), jnp.int32), t_limit=t_limit, rng=k_next, is_hdss=is_hdss,
+            clock=jnp.zeros((), jnp.int32), track=track,
         )
         return s, observation(self.cfg, s)
 
