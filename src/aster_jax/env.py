@@ -77,6 +77,7 @@ from flax import struct
 from aster_jax import dynamics as dyn
 from aster_jax import hdss, so3
 from aster_jax import tracks as tr
+from aster_jax import transitions
 from aster_jax.sparse import sparse_cond
 from aster_jax.dynamics import DynamicsParams, SystemState
 
@@ -171,6 +172,13 @@ class EnvConfig:
     an inverted gate near the start of training then needs only a partial turn toward
     ``z_T``; the reward's ``lambda_2 exp(-sigma_theta theta_err)`` term still pays for a
     closer turn. Upright waypoints and evaluation (track mode) always use ``eps_theta``."""
+    transition_bank: Optional[str] = None
+    """path of a ``.npz`` bank of trajectory-optimised transitions from an upright gate into an
+    inverted one (``transitions.save_bank``; not in the paper; None: none)."""
+    p_transition: float = 0.0
+    """share of training resets that start from a state drawn uniformly along a banked
+    transition before its traversal (the inverted gate as the current waypoint, nominal
+    vehicle); the rest are composite seeds. Needs ``transition_bank``."""
     eps_curriculum_steps: int = 0
     """steps PER ENVIRONMENT of the curriculum (the run's env-steps / num_envs); > 0 when
     ``eps_inverted_start`` is set."""
@@ -277,6 +285,12 @@ def _validate(cfg: EnvConfig) -> None:
         if not isinstance(cfg.eps_curriculum_steps, (int, np.integer)) or isinstance(cfg.eps_curriculum_steps, bool) \
                 or not 0 < cfg.eps_curriculum_steps < 2 ** 31:
             fail("eps_curriculum_steps", "must be an integer number of steps per environment > 0")
+    if not number(cfg.p_transition) or not 0.0 <= cfg.p_transition <= 1.0:
+        fail("p_transition", "must be a probability in [0, 1]")
+    if cfg.p_transition > 0.0 and cfg.transition_bank is None:
+        fail("p_transition", "needs transition_bank (a .npz from transitions.save_bank)")
+    if cfg.transition_bank is not None and not isinstance(cfg.transition_bank, str):
+        fail("transition_bank", "must be None or the path of a .npz file")
     if not number(cfg.p_inverted) or not 0 <= cfg.p_inverted <= 1:
         fail("p_inverted", "must be a probability in [0, 1]")
     if cfg.heading_noise_deg > 180:
@@ -459,6 +473,9 @@ class AsterEnv(brax_base.Env):
             track = track.arrays()
         self.track: Optional[tr.TrackArrays] = track
         self.track_mode = track is not None
+        self._bank = None
+        if self.cfg.transition_bank is not None and self.cfg.p_transition > 0.0 and not self.track_mode:
+            self._bank = transitions.load_bank(self.cfg.transition_bank)
         self._auto_reset = sparse_cond(self._fresh_operand, self.cfg.reset_chunk)
         self._resample = sparse_cond(self._resample_queue, self.cfg.reset_chunk)
 
@@ -644,6 +661,12 @@ class AsterEnv(brax_base.Env):
             a_prev = seed.action
             is_hdss = jnp.asarray(use, bool)
             t_limit = jnp.asarray(self.episode_steps, jnp.int32)
+            if self._bank is not None:  # static: no bank code without one
+                use_b, b_sys, b_a, b_pos, b_rot = self._bank_start(jax.random.fold_in(k_seed, 0xBA4C))
+                pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(use_b, x, y), a, b)  # noqa: E731
+                sys, a_prev, params = pick(b_sys, sys), pick(b_a, a_prev), pick(self.nominal, params)
+                wp_pos, wp_rot = pick(b_pos, wp_pos), pick(b_rot, wp_rot)
+                is_hdss = is_hdss & ~use_b
         s = AsterState(
             sys=sys, params=params, wp_pos=wp_pos.astype(jnp.float32), wp_rot=wp_rot.astype(jnp.float32),
             n_traversed=jnp.zeros((), jnp.int32), prev_action=jnp.clip(a_prev, -1.0, 1.0).astype(jnp.float32),
@@ -651,6 +674,19 @@ class AsterEnv(brax_base.Env):
             clock=jnp.zeros((), jnp.int32), track=track,
         )
         return s, observation(self.cfg, s)
+
+    def _bank_start(self, key):
+        """A state drawn uniformly along a banked transition before its traversal:
+        ``(use, sys, prev_action, wp_pos (2, 3), wp_rot (2, 3, 3))``."""
+        bank = self._bank
+        k_use, k_i, k_k, k_wp = jax.random.split(key, 4)
+        use = jax.random.uniform(k_use) < self.cfg.p_transition
+        i = jax.random.randint(k_i, (), 0, bank.size)
+        k = jax.random.randint(k_k, (), 0, bank.t_pass[i])
+        sys = jax.tree_util.tree_map(lambda x: x[i, k], bank.states)
+        a_prev = bank.actions[i, jnp.maximum(k - 1, 0)]
+        p2, r2 = tr.sample_next_waypoint(k_wp, bank.gate_pos[i], self.sampler)
+        return use, sys, a_prev, jnp.stack([bank.gate_pos[i], p2]), jnp.stack([bank.gate_rot[i], r2])
 
     def _resample_queue(self, operand):
         """Training queue after a traversal: [next, a fresh waypoint after next]."""

@@ -1,0 +1,66 @@
+"""Build the bank of trajectory-optimised upright -> inverted transitions (aster_jax.transitions).
+
+    .venv/bin/python benchmarks/build_transition_bank.py --batches 3 --batch 128 \\
+        --out results/transitions/bank.npz
+
+Writes the bank (.npz, for ``--set env.transition_bank=... --set env.p_transition=...``) and
+``<out>.json`` with the command, the counts, the time and the distribution of the traversal
+step, and prints progress per batch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shlex
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from aster_jax import so3, transitions
+from aster_jax.train import enable_compilation_cache
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--batches", type=int, default=3)
+    p.add_argument("--batch", type=int, default=128)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--iterations", type=int, default=transitions.ProblemConfig.iterations)
+    p.add_argument("--out", default="results/transitions/bank.npz")
+    args = p.parse_args(argv)
+    enable_compilation_cache()
+    cfg = transitions.ProblemConfig(iterations=args.iterations)
+    bank, stats = transitions.build_bank(jax.random.PRNGKey(args.seed), args.batches, args.batch, cfg=cfg)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    transitions.save_bank(out, bank)
+    command = " ".join(shlex.quote(a) for a in [sys.executable.split("/")[-1], *sys.argv])
+    summary = summarize(bank, stats, cfg, command)
+    out.with_suffix(".json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+
+
+def summarize(bank, stats: dict, cfg, command: str) -> dict:
+    t_pass = np.asarray(bank.t_pass)
+    R0 = np.asarray(jax.vmap(so3.quat_to_rot)(bank.states.quat[:, 0]))
+    v0 = np.linalg.norm(np.asarray(bank.states.v_q[:, 0]), axis=1)
+    pct = lambda x: [round(float(v), 2) for v in np.percentile(x, [10, 50, 90])]  # noqa: E731
+    return {
+        "command": command,
+        "machine": f"{platform.machine()}, jax {jax.__version__} on {jax.default_backend()}",
+        "problems": stats["problems"], "banked": stats["banked"],
+        "banked_fraction": round(stats["banked"] / stats["problems"], 3), "seconds": round(stats["seconds"], 1),
+        "t_pass_s_p10_p50_p90": pct((t_pass + 1) * 0.01),
+        "start_speed_mps_p10_p50_p90": pct(v0),
+        "start_tilt_deg_max": round(float(np.degrees(np.arccos(np.clip(R0[:, 2, 2], -1, 1))).max()), 2),
+        "gate_height_m_p10_p50_p90": pct(np.asarray(bank.gate_pos)[:, 2]),
+        "config": dict(vars(cfg)),
+    }
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,263 @@
+"""Trajectory-optimised transition seeds: from an upright gate into an inverted one.
+
+Not in the paper. HDSS back-propagates only K dt = 0.6 s from a gate; for an inverted gate
+its seeds start already inverted (~150 deg from upright) on a fast ballistic arc, so a policy
+never practises the rotation from upright flight into an inverted gate that every track
+demands (results/policy/TRAINING.md). This module finds such rotations by optimisation and
+stores them as a bank of reset states.
+
+A *problem* is an upright gate, the inverted gate after it (the training sampler, SPEC §7)
+and the system at the upright gate (moving 1-4 m/s along its ``x_T``, payload hanging
+below). ``solve`` optimises the open-loop actions of the next ``N`` control steps by
+gradient descent through ``dynamics.step`` (single shooting, Adam on pre-tanh actions) on a
+smooth cost: near the step ``t_gate`` the quadrotor should be at the inverted gate, with its
+thrust axis along ``z_T`` and moving along ``+x_T``; until 0.5 s after it, both bodies keep
+above the floor and the payload below the rotor plane. ``check`` then replays the actions in
+the real dynamics and applies the environment's own traversal test (SPEC §2: plane crossing,
+``|dx| < L``, ``theta_err < eps_theta``) and requires the system to stay in the workspace for
+0.5 s after the gate. Only problems that pass are banked.
+
+``TransitionBank`` holds, for each banked transition, the states before every step up to the
+traversal, the actions, the step of the traversal and the gate. ``env.AsterEnv`` with
+``EnvConfig.transition_bank`` (a ``.npz`` written by ``save_bank``) and ``p_transition > 0``
+starts that share of training episodes from a state drawn uniformly along a banked
+transition before its traversal, with the inverted gate as the current waypoint: a reverse
+curriculum over the whole manoeuvre, from the upright gate to the inverted one. Banked states
+are at the nominal vehicle (no domain randomisation on those episodes).
+
+Public API
+----------
+``ProblemConfig``                      sampling and optimiser settings
+``sample_problem(key, params, sp, cfg)``  one problem (jit/vmap-safe)
+``solve(params, problem, cfg)``        optimised pre-tanh actions (N, 4) and the final cost
+``check(params, problem, actions, cfg)``  replay: ``(passed, t_pass, states)``
+``build_bank(key, n_batches, ...)``    batches of problems -> ``TransitionBank`` + statistics
+``save_bank(path, bank)``, ``load_bank(path)``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from aster_jax import dynamics as dyn
+from aster_jax import so3
+from aster_jax import tracks as tr
+from aster_jax.dynamics import DynamicsParams, SystemState
+
+
+@dataclasses.dataclass(frozen=True)
+class ProblemConfig:
+    """Settings of the transition problems and of the optimiser (chosen here)."""
+
+    n_steps: int = 150  # control steps optimised (1.5 s)
+    t_gate: tuple = (45, 60, 75)  # target traversal steps tried for each problem (build_bank)
+    speed: tuple = (1.0, 4.0)  # m/s at the upright gate, along its x_T
+    tilt_max_deg: float = 20.0  # random tilt of the body at the upright gate
+    iterations: int = 600  # Adam steps
+    learning_rate: float = 0.05
+    after_s: float = 0.5  # s the system must stay in the workspace after the gate
+    L: float = 0.75  # m, traversal proximity (EnvConfig.L)
+    eps_theta: float = 25.0  # deg, traversal attitude tolerance (EnvConfig.eps_theta)
+    workspace_lo: tuple = (-8.0, -8.0, 0.1)
+    workspace_hi: tuple = (8.0, 8.0, 8.0)
+
+
+@struct.dataclass
+class Problem:
+    state: SystemState  # the system at the upright gate
+    gate_pos: jax.Array  # (3,) the inverted gate
+    gate_rot: jax.Array  # (3, 3) its R_T^W
+    prev_pos: jax.Array  # (3,) the upright gate
+    t_gate: jax.Array  # () float32, target traversal step
+
+
+@struct.dataclass
+class TransitionBank:
+    states: SystemState  # leaves (n, M, ...): the state before step k, k < M
+    actions: jax.Array  # (n, M, 4) actions in [-1, 1]
+    t_pass: jax.Array  # (n,) int32: step t_pass (from states[t_pass]) traverses the gate
+    gate_pos: jax.Array  # (n, 3)
+    gate_rot: jax.Array  # (n, 3, 3)
+
+    @property
+    def size(self) -> int:
+        return int(self.t_pass.shape[0])
+
+
+def sample_problem(key: jax.Array, params: DynamicsParams, sp: tr.SamplerParams, cfg: ProblemConfig) -> Problem:
+    """An upright gate from the training sampler, the inverted gate after it, and the system
+    at the upright gate (speed ``cfg.speed`` along its x_T, tilted up to ``tilt_max_deg``,
+    payload hanging below, moving with it)."""
+    k1, k2, k3, k4, k5 = jax.random.split(key, 5)
+    p1, r1 = tr.sample_first_waypoint(k1, sp.replace(p_inverted=0.0))
+    p2, r2 = tr.sample_next_waypoint(k2, p1, sp.replace(p_inverted=1.0))
+    speed = jax.random.uniform(k3, minval=cfg.speed[0], maxval=cfg.speed[1])
+    axis = jax.random.normal(k4, (3,))
+    axis = axis / jnp.linalg.norm(axis)
+    tilt = so3.quat_to_rot(so3.quat_exp(axis * jnp.deg2rad(cfg.tilt_max_deg) * jax.random.uniform(k5)))
+    R = tilt @ r1
+    v = speed * r1[:, 0]
+    x_l = p1 - params.l * R[:, 2]
+    state = dyn.make_state(params, p1, x_l=x_l, v_q=v, v_l=v, quat=so3.rot_to_quat(R))
+    t_gate = jnp.asarray(cfg.t_gate, jnp.float32)[jax.random.randint(jax.random.fold_in(k5, 1), (), 0, len(cfg.t_gate))]
+    return Problem(state=state, gate_pos=p2, gate_rot=r2, prev_pos=p1, t_gate=t_gate)
+
+
+def _rollout(params, state, u):
+    def body(s, a):
+        s1 = dyn.step(params, s, jnp.tanh(a))
+        return s1, s1
+
+    return jax.lax.scan(body, state, u)[1]
+
+
+def _cost(u, params, pb: Problem, cfg: ProblemConfig):
+    traj = _rollout(params, pb.state, u)
+    idx = jnp.arange(cfg.n_steps, dtype=jnp.float32)
+    w = jax.nn.softmax(-(((idx + 1.0) - pb.t_gate) / 2.0) ** 2)  # around the target step
+    R = jax.vmap(so3.quat_to_rot)(traj.quat)
+    d = traj.x_q - pb.gate_pos
+    pos = jnp.sum(w * jnp.sum(d * d, -1)) / 0.2**2
+    cos_err = jnp.einsum("ti,i->t", R[:, :, 2], pb.gate_rot[:, 2])  # thrust axis . z_T
+    att = jnp.sum(w * (1.0 - cos_err)) / (1.0 - math.cos(0.3))
+    vel = jnp.sum(w * jax.nn.relu(1.0 - traj.v_q @ pb.gate_rot[:, 0]) ** 2)
+    alive = (idx + 1.0) <= pb.t_gate + cfg.after_s / params.dt
+    floor = jnp.sum(alive * (jax.nn.relu(0.35 - traj.x_q[:, 2]) ** 2 + jax.nn.relu(0.25 - traj.x_l[:, 2]) ** 2))
+    z_lB = jnp.einsum("ti,ti->t", R[:, :, 2], traj.x_l - traj.x_q)
+    above = jnp.sum(alive * jax.nn.relu(z_lB) ** 2)
+    return pos + att + vel + 100.0 * floor + 10.0 * above
+
+
+def solve(params: DynamicsParams, pb: Problem, cfg: ProblemConfig = ProblemConfig()):
+    """Optimised pre-tanh actions ``(n_steps, 4)`` (start: hover thrust, zero rates) and the
+    final cost. Pure; vmap it over problems."""
+    hover = math.atanh(2.0 / 3.5 - 1.0)
+    u0 = jnp.zeros((cfg.n_steps, 4), jnp.float32).at[:, 0].set(hover)
+    opt = optax.adam(cfg.learning_rate)
+
+    def it(c, _):
+        u, st = c
+        loss, g = jax.value_and_grad(_cost)(u, params, pb, cfg)
+        up, st = opt.update(jnp.nan_to_num(g), st, u)
+        return (u + up, st), loss
+
+    (u, _), losses = jax.lax.scan(it, (u0, opt.init(u0)), None, length=cfg.iterations)
+    return u, losses[-1]
+
+
+def check(params: DynamicsParams, pb: Problem, u: jax.Array, cfg: ProblemConfig = ProblemConfig()):
+    """Replay the actions ``tanh(u)``: ``(passed, t_pass, states)`` where ``passed`` means the
+    env's traversal test held at step ``t_pass`` (the first) and both bodies stayed in the
+    workspace until ``after_s`` after it; ``states`` (leaves (n_steps, ...)) are the states
+    before each step."""
+    lo, hi = jnp.asarray(cfg.workspace_lo), jnp.asarray(cfg.workspace_hi)
+    x_t = pb.gate_rot[:, 0]
+
+    def body(s, a):
+        s1 = dyn.step(params, s, jnp.tanh(a))
+        cross = (jnp.dot(s.x_q - pb.gate_pos, x_t) <= 0.0) & (jnp.dot(s1.x_q - pb.gate_pos, x_t) > 0.0)
+        dist = jnp.linalg.norm(s1.x_q - pb.gate_pos)
+        theta = so3.rotation_angle(pb.gate_rot.T @ so3.quat_to_rot(s1.quat))
+        trav = cross & (dist < cfg.L) & (theta < math.radians(cfg.eps_theta))
+        out = (jnp.any(s1.x_q < lo) | jnp.any(s1.x_q > hi) | jnp.any(s1.x_l < lo) | jnp.any(s1.x_l > hi)
+               | ~jnp.all(jnp.isfinite(s1.x_q)))
+        return s1, (s, trav, out)
+
+    _, (states, trav, out) = jax.lax.scan(body, pb.state, u)
+    t_pass = jnp.argmax(trav)
+    steps = jnp.arange(cfg.n_steps)
+    early_out = jnp.any(out & (steps <= t_pass + int(round(cfg.after_s / params.dt))))
+    passed = jnp.any(trav) & ~early_out & (t_pass + cfg.after_s / params.dt < cfg.n_steps)
+    return passed, t_pass.astype(jnp.int32), states
+
+
+def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optional[DynamicsParams] = None,
+               sp: Optional[tr.SamplerParams] = None, cfg: ProblemConfig = ProblemConfig(), progress: bool = True):
+    """Solve ``n_batches * batch`` problems (vmapped per batch) and keep those that pass
+    ``check``. Returns ``(TransitionBank, stats)``; ``stats``: problems, banked, seconds."""
+    from aster_jax.env import EnvConfig  # the training sampler's defaults
+
+    params = params if params is not None else DynamicsParams.nominal()
+    sp = sp if sp is not None else tr.SamplerParams.from_config(EnvConfig())
+
+    @jax.jit
+    def run(keys):
+        """Every problem is solved once per target step in ``cfg.t_gate``; the first that
+        passes is kept."""
+        pbs = jax.vmap(lambda k: sample_problem(k, params, sp, cfg))(keys)
+        tg = jnp.asarray(cfg.t_gate, jnp.float32)
+
+        def one(pb):
+            def per_t(t):
+                p = pb.replace(t_gate=t)
+                u, loss = solve(params, p, cfg)
+                passed, t_pass, states = check(params, p, u, cfg)
+                return jnp.tanh(u), loss, passed, t_pass, states
+
+            a, loss, passed, t_pass, states = jax.vmap(per_t)(tg)
+            j = jnp.argmax(passed)
+            pick = lambda x: x[j]  # noqa: E731
+            return (pick(a), pick(loss), jnp.any(passed), pick(t_pass),
+                    jax.tree_util.tree_map(pick, states))
+
+        a, loss, passed, t_pass, states = jax.vmap(one)(pbs)
+        return pbs, a, loss, passed, t_pass, states
+
+    kept, t0, n_seen = [], time.perf_counter(), 0
+    for b in range(n_batches):
+        pbs, a, loss, passed, t_pass, states = jax.device_get(run(jax.random.split(jax.random.fold_in(key, b), batch)))
+        n_seen += batch
+        ok = np.asarray(passed)
+        kept.append((jax.tree_util.tree_map(lambda x: x[ok], states), a[ok], t_pass[ok], pbs.gate_pos[ok],
+                     pbs.gate_rot[ok]))
+        if progress:
+            n_kept = sum(int(k[2].shape[0]) for k in kept)
+            print(f"transition bank: batch {b + 1}/{n_batches}, {n_kept}/{n_seen} banked "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    cat = lambda *xs: np.concatenate(xs, 0)  # noqa: E731
+    states = jax.tree_util.tree_map(cat, *[k[0] for k in kept])
+    t_pass = cat(*[k[2] for k in kept]).astype(np.int32)
+    m = int(t_pass.max()) + 1 if t_pass.size else 1
+    bank = TransitionBank(states=jax.tree_util.tree_map(lambda x: x[:, :m], states),
+                          actions=cat(*[k[1] for k in kept])[:, :m], t_pass=t_pass,
+                          gate_pos=cat(*[k[3] for k in kept]), gate_rot=cat(*[k[4] for k in kept]))
+    stats = {"problems": n_seen, "banked": bank.size, "seconds": time.perf_counter() - t0}
+    return bank, stats
+
+
+_STATE_FIELDS = ("x_q", "v_q", "quat", "omega", "thrust", "x_l", "v_l", "taut", "tension")
+
+
+def save_bank(path: str | os.PathLike, bank: TransitionBank) -> None:
+    arrays = {f"state_{f}": np.asarray(getattr(bank.states, f)) for f in _STATE_FIELDS}
+    np.savez_compressed(path, actions=np.asarray(bank.actions), t_pass=np.asarray(bank.t_pass),
+                        gate_pos=np.asarray(bank.gate_pos), gate_rot=np.asarray(bank.gate_rot), **arrays)
+
+
+def load_bank(path: str | os.PathLike) -> TransitionBank:
+    """Read a bank written by ``save_bank``; a missing or malformed file raises ValueError."""
+    try:
+        with np.load(path) as z:
+            states = SystemState(**{f: jnp.asarray(z[f"state_{f}"]) for f in _STATE_FIELDS})
+            bank = TransitionBank(states=states, actions=jnp.asarray(z["actions"], jnp.float32),
+                                  t_pass=jnp.asarray(z["t_pass"], jnp.int32),
+                                  gate_pos=jnp.asarray(z["gate_pos"], jnp.float32),
+                                  gate_rot=jnp.asarray(z["gate_rot"], jnp.float32))
+    except (OSError, KeyError, ValueError, TypeError) as e:
+        raise ValueError(f"transition bank {path}: cannot read it ({type(e).__name__}: {e})") from None
+    n, m = bank.actions.shape[:2]
+    if bank.size == 0 or bank.states.x_q.shape[:2] != (n, m) or bank.gate_rot.shape != (n, 3, 3):
+        raise ValueError(f"transition bank {path}: inconsistent or empty arrays")
+    if int(jnp.max(bank.t_pass)) >= m or int(jnp.min(bank.t_pass)) < 1:
+        raise ValueError(f"transition bank {path}: t_pass outside the stored steps")
+    return bank

@@ -1,0 +1,127 @@
+"""Trajectory-optimised transition seeds (aster_jax.transitions) and the env's bank resets.
+
+The shipped bank (results/transitions/bank.npz, made by benchmarks/build_transition_bank.py)
+is checked against the environment itself: its stored states follow from its actions in
+``dynamics.step``, and flying those actions in ``AsterEnv`` (track mode, a one-gate track at
+the banked inverted gate) traverses the gate by the env's own test at the banked step,
+without leaving the workspace. A fresh two-problem solve checks ``solve``/``check`` end to end.
+"""
+
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from aster_jax import dynamics as dyn
+from aster_jax import hdss, so3, transitions
+from aster_jax import tracks as tr
+from aster_jax.env import AsterEnv, EnvConfig
+
+BANK = Path(__file__).resolve().parents[1] / "results" / "transitions" / "bank.npz"
+P = dyn.DynamicsParams.nominal()
+
+
+@pytest.fixture(scope="module")
+def bank():
+    return transitions.load_bank(BANK)
+
+
+def test_bank_states_follow_from_its_actions(bank):
+    step = jax.jit(jax.vmap(lambda s, a: dyn.step(P, s, a)))
+    n = min(bank.size, 16)
+    for k in (0, 20, 40):
+        idx = np.nonzero(np.asarray(bank.t_pass[:n]) > k + 1)[0]
+        s = jax.tree_util.tree_map(lambda x: x[idx, k], bank.states)
+        s1 = step(s, bank.actions[idx, k])
+        want = jax.tree_util.tree_map(lambda x: x[idx, k + 1], bank.states)
+        np.testing.assert_allclose(s1.x_q, want.x_q, atol=1e-5)
+        np.testing.assert_allclose(s1.quat, want.quat, atol=1e-5)
+        np.testing.assert_allclose(s1.x_l, want.x_l, atol=1e-5)
+
+
+def test_bank_transitions_traverse_their_inverted_gate_in_the_env(bank):
+    """Each banked transition starts upright at an upright gate and, flown open loop by the
+    env in track mode, passes the inverted gate (env's traversal test) at step t_pass."""
+    n = min(bank.size, 32)
+    cfg = EnvConfig(randomize={}, hdss=hdss.HDSSConfig(hdss_fraction=0.0))
+    s0 = jax.tree_util.tree_map(lambda x: x[:n, 0], bank.states)
+    tilt = np.degrees(np.arccos(np.asarray(jax.vmap(so3.quat_to_rot)(s0.quat))[:, 2, 2]))
+    assert tilt.max() <= 20.01  # starts upright (ProblemConfig.tilt_max_deg)
+    tracks = [tr.Track(name=f"bank-{i}", pos=np.asarray(bank.gate_pos[i])[None], rot=np.asarray(bank.gate_rot[i])[None],
+                       start_pos=np.asarray(s0.x_q[i]), start_yaw=0.0, time_limit_s=5.0) for i in range(n)]
+    assert all(bool(t.inverted[0]) for t in tracks)
+    env = AsterEnv(cfg, track=tracks[0])
+    st = jax.jit(jax.vmap(env.reset_with_track))(jax.random.split(jax.random.PRNGKey(0), n), tr.stack_tracks(tracks))
+    st = st.replace(pipeline_state=st.pipeline_state.replace(sys=s0))
+    step = jax.jit(jax.vmap(env.step))
+    t_pass = np.asarray(bank.t_pass[:n])
+    trav, crash = [], []
+    for k in range(int(t_pass.max()) + 1):
+        st = step(st, bank.actions[:n, k])
+        trav.append(np.asarray(st.metrics["inverted_traversals"]))
+        crash.append(np.asarray(st.metrics["crash"]))
+    trav, crash = np.stack(trav), np.stack(crash)
+    for i in range(n):
+        assert not crash[: t_pass[i] + 1, i].any(), i
+        assert trav[t_pass[i], i] == 1.0 and not trav[: t_pass[i], i].any(), i
+
+
+def test_env_resets_from_the_bank_on_its_transitions(bank):
+    cfg = EnvConfig(transition_bank=str(BANK), p_transition=1.0)
+    env = AsterEnv(cfg)
+    reset = jax.jit(jax.vmap(env.reset))
+    st = reset(jax.random.split(jax.random.PRNGKey(3), 64))
+    ps = st.pipeline_state
+    gates = np.asarray(bank.gate_pos)
+    for j in range(64):
+        i = int(np.argmin(np.linalg.norm(gates - np.asarray(ps.wp_pos[j, 0]), axis=1)))
+        np.testing.assert_allclose(ps.wp_pos[j, 0], gates[i], atol=1e-6)
+        np.testing.assert_allclose(ps.wp_rot[j, 0], bank.gate_rot[i], atol=1e-6)
+        # the state is one of transition i's states before its traversal
+        d = np.linalg.norm(np.asarray(bank.states.x_q[i, : int(bank.t_pass[i])]) - np.asarray(ps.sys.x_q[j]), axis=1)
+        k = int(np.argmin(d))
+        assert d[k] < 1e-6
+        np.testing.assert_allclose(ps.sys.v_q[j], bank.states.v_q[i, k], atol=1e-6)
+        assert float(ps.params.l[j]) == pytest.approx(float(P.l))  # nominal vehicle
+    assert not np.any(np.asarray(ps.is_hdss))
+    # p_transition = 0.3: about that share of resets come from the bank
+    env3 = AsterEnv(cfg.replace(p_transition=0.3))
+    st3 = jax.jit(jax.vmap(env3.reset))(jax.random.split(jax.random.PRNGKey(4), 512))
+    near = np.min(np.linalg.norm(np.asarray(st3.pipeline_state.wp_pos[:, 0])[:, None] - gates[None], axis=2), axis=1)
+    share = float(np.mean(near < 1e-6))
+    assert 0.22 < share < 0.38, share  # binomial(512, 0.3): sd 0.02
+
+
+def test_bank_config_errors(tmp_path):
+    with pytest.raises(ValueError, match="p_transition"):
+        EnvConfig(p_transition=0.2)
+    with pytest.raises(ValueError, match="p_transition"):
+        EnvConfig(transition_bank=str(BANK), p_transition=1.5)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a bank")
+    with pytest.raises(ValueError, match="transition bank"):
+        AsterEnv(EnvConfig(transition_bank=str(bad), p_transition=0.5))
+    with pytest.raises(ValueError, match="transition bank"):
+        AsterEnv(EnvConfig(transition_bank=str(tmp_path / "missing.npz"), p_transition=0.5))
+
+
+def test_solve_and_check_find_a_transition_and_check_agrees_with_a_replay():
+    cfg = transitions.ProblemConfig(iterations=400)
+    sp = tr.SamplerParams()
+    pb = transitions.sample_problem(jax.random.PRNGKey(7), P, sp, cfg).replace(t_gate=jnp.float32(60.0))
+    u, loss = jax.jit(lambda p: transitions.solve(P, p, cfg))(pb)
+    passed, t_pass, states = jax.jit(lambda p, uu: transitions.check(P, p, uu, cfg))(pb, u)
+    assert np.isfinite(float(loss))
+    # check's states are the replay of tanh(u) from the problem's state
+    s = pb.state
+    for k in range(int(t_pass) + 1):
+        np.testing.assert_allclose(states.x_q[k], s.x_q, atol=1e-5)
+        s = dyn.step(P, s, jnp.tanh(u[k]))
+    assert bool(passed)  # this problem (key 7) is solved; about 40 % of random ones are
+    d = np.asarray(s.x_q) - np.asarray(pb.gate_pos)
+    assert np.linalg.norm(d) < 0.75 and np.dot(d, np.asarray(pb.gate_rot[:, 0])) > 0.0
+    theta = float(so3.rotation_angle(pb.gate_rot.T @ so3.quat_to_rot(s.quat)))
+    assert theta < math.radians(25.0)
