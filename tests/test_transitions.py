@@ -85,6 +85,9 @@ def test_env_resets_from_the_bank_on_its_transitions(bank):
         k = int(np.argmin(d))
         assert d[k] < 1e-6
         np.testing.assert_allclose(ps.sys.v_q[j], bank.states.v_q[i, k], atol=1e-6)
+        # previous action: the one that led to state k (hover thrust, zero rates at k = 0)
+        want_a = bank.actions[i, k - 1] if k > 0 else np.array([2.0 / 3.5 - 1.0, 0.0, 0.0, 0.0])
+        np.testing.assert_allclose(ps.prev_action[j], want_a, atol=1e-5)
         assert float(ps.params.l[j]) == pytest.approx(float(P.l))  # nominal vehicle
     assert not np.any(np.asarray(ps.is_hdss))
     # p_transition = 0.3: about that share of resets come from the bank

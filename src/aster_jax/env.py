@@ -684,7 +684,8 @@ class AsterEnv(brax_base.Env):
         i = jax.random.randint(k_i, (), 0, bank.size)
         k = jax.random.randint(k_k, (), 0, bank.t_pass[i])
         sys = jax.tree_util.tree_map(lambda x: x[i, k], bank.states)
-        a_prev = bank.actions[i, jnp.maximum(k - 1, 0)]
+        hover = dyn.command_to_action(self.nominal, dyn.hover_thrust(self.nominal), jnp.zeros(3))
+        a_prev = jnp.where(k > 0, bank.actions[i, jnp.maximum(k - 1, 0)], hover)  # k = 0: not the plan's first
         p2, r2 = tr.sample_next_waypoint(k_wp, bank.gate_pos[i], self.sampler)
         return use, sys, a_prev, jnp.stack([bank.gate_pos[i], p2]), jnp.stack([bank.gate_rot[i], r2])
 
