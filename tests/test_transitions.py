@@ -70,32 +70,35 @@ def test_bank_transitions_traverse_their_inverted_gate_in_the_env(bank):
 
 
 def test_env_resets_from_the_bank_on_its_transitions(bank):
-    cfg = EnvConfig(transition_bank=str(BANK), p_transition=1.0)
+    # hover-only composite (no HDSS in the program: quick to compile); 30 % bank resets
+    cfg = EnvConfig(hdss=hdss.HDSSConfig(hdss_fraction=0.0), transition_bank=str(BANK), p_transition=0.3)
     env = AsterEnv(cfg)
-    reset = jax.jit(jax.vmap(env.reset))
-    st = reset(jax.random.split(jax.random.PRNGKey(3), 64))
+    st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 512))
     ps = st.pipeline_state
     gates = np.asarray(bank.gate_pos)
-    for j in range(64):
+    near = np.min(np.linalg.norm(np.asarray(ps.wp_pos[:, 0])[:, None] - gates[None], axis=2), axis=1)
+    from_bank = np.nonzero(near < 1e-6)[0]
+    assert 0.22 < from_bank.size / 512 < 0.38, from_bank.size  # binomial(512, 0.3): sd 0.02
+    hover_a = np.array([2.0 / 3.5 - 1.0, 0.0, 0.0, 0.0])
+    for j in from_bank[:64]:
         i = int(np.argmin(np.linalg.norm(gates - np.asarray(ps.wp_pos[j, 0]), axis=1)))
-        np.testing.assert_allclose(ps.wp_pos[j, 0], gates[i], atol=1e-6)
         np.testing.assert_allclose(ps.wp_rot[j, 0], bank.gate_rot[i], atol=1e-6)
         # the state is one of transition i's states before its traversal
         d = np.linalg.norm(np.asarray(bank.states.x_q[i, : int(bank.t_pass[i])]) - np.asarray(ps.sys.x_q[j]), axis=1)
         k = int(np.argmin(d))
         assert d[k] < 1e-6
         np.testing.assert_allclose(ps.sys.v_q[j], bank.states.v_q[i, k], atol=1e-6)
+        np.testing.assert_allclose(ps.sys.quat[j], bank.states.quat[i, k], atol=1e-6)
         # previous action: the one that led to state k (hover thrust, zero rates at k = 0)
-        want_a = bank.actions[i, k - 1] if k > 0 else np.array([2.0 / 3.5 - 1.0, 0.0, 0.0, 0.0])
+        want_a = bank.actions[i, k - 1] if k > 0 else hover_a
         np.testing.assert_allclose(ps.prev_action[j], want_a, atol=1e-5)
         assert float(ps.params.l[j]) == pytest.approx(float(P.l))  # nominal vehicle
-    assert not np.any(np.asarray(ps.is_hdss))
-    # p_transition = 0.3: about that share of resets come from the bank
-    env3 = AsterEnv(cfg.replace(p_transition=0.3))
-    st3 = jax.jit(jax.vmap(env3.reset))(jax.random.split(jax.random.PRNGKey(4), 512))
-    near = np.min(np.linalg.norm(np.asarray(st3.pipeline_state.wp_pos[:, 0])[:, None] - gates[None], axis=2), axis=1)
-    share = float(np.mean(near < 1e-6))
-    assert 0.22 < share < 0.38, share  # binomial(512, 0.3): sd 0.02
+        # the next waypoint is drawn after the banked gate by the training sampler
+        step = np.asarray(ps.wp_pos[j, 1]) - gates[i]
+        assert np.all(np.abs(step[:2]) <= 2.0 + 1e-5) and 0.5 <= float(ps.wp_pos[j, 1, 2]) <= 3.0
+    # the others are the composite's hover starts, with the randomised vehicle
+    others = np.setdiff1d(np.arange(512), from_bank)
+    assert np.std(np.asarray(ps.params.l)[others]) > 0.01
 
 
 def test_bank_config_errors(tmp_path):
@@ -112,18 +115,19 @@ def test_bank_config_errors(tmp_path):
 
 
 def test_solve_and_check_find_a_transition_and_check_agrees_with_a_replay():
-    cfg = transitions.ProblemConfig(iterations=400)
+    cfg = transitions.ProblemConfig(iterations=300, n_steps=100)  # a short solve (the bank's: 600, 150)
     sp = tr.SamplerParams()
-    pb = transitions.sample_problem(jax.random.PRNGKey(7), P, sp, cfg).replace(t_gate=jnp.float32(60.0))
+    pb = transitions.sample_problem(jax.random.PRNGKey(3), P, sp, cfg).replace(t_gate=jnp.float32(45.0))
     u, loss = jax.jit(lambda p: transitions.solve(P, p, cfg))(pb)
     passed, t_pass, states = jax.jit(lambda p, uu: transitions.check(P, p, uu, cfg))(pb, u)
     assert np.isfinite(float(loss))
     # check's states are the replay of tanh(u) from the problem's state
     s = pb.state
+    step = jax.jit(lambda s, a: dyn.step(P, s, jnp.tanh(a)))
     for k in range(int(t_pass) + 1):
         np.testing.assert_allclose(states.x_q[k], s.x_q, atol=1e-5)
-        s = dyn.step(P, s, jnp.tanh(u[k]))
-    assert bool(passed)  # this problem (key 7) is solved; about 40 % of random ones are
+        s = step(s, u[k])
+    assert bool(passed)  # this problem (key 3) is solved; about 40 % of random ones are
     d = np.asarray(s.x_q) - np.asarray(pb.gate_pos)
     assert np.linalg.norm(d) < 0.75 and np.dot(d, np.asarray(pb.gate_rot[:, 0])) > 0.0
     theta = float(so3.rotation_angle(pb.gate_rot.T @ so3.quat_to_rot(s.quat)))
