@@ -172,6 +172,9 @@ class EnvConfig:
     an inverted gate near the start of training then needs only a partial turn toward
     ``z_T``; the reward's ``lambda_2 exp(-sigma_theta theta_err)`` term still pays for a
     closer turn. Upright waypoints and evaluation (track mode) always use ``eps_theta``."""
+    eps_curriculum_steps: int = 0
+    """steps PER ENVIRONMENT of the curriculum (the run's env-steps / num_envs); > 0 when
+    ``eps_inverted_start`` is set."""
     transition_bank: Optional[str] = None
     """path of a ``.npz`` bank of trajectory-optimised transitions from an upright gate into an
     inverted one (``transitions.save_bank``; not in the paper; None: none)."""
@@ -179,9 +182,6 @@ class EnvConfig:
     """share of training resets that start from a state drawn uniformly along a banked
     transition before its traversal (the inverted gate as the current waypoint, nominal
     vehicle); the rest are composite seeds. Needs ``transition_bank``."""
-    eps_curriculum_steps: int = 0
-    """steps PER ENVIRONMENT of the curriculum (the run's env-steps / num_envs); > 0 when
-    ``eps_inverted_start`` is set."""
     dynamics: Any = ()
     """overrides of ``DynamicsParams.nominal`` as a mapping, e.g. ``{"m_l": 0.042}``."""
     randomize: Any = (("l", 0.2), ("m_l", 0.2))
@@ -610,8 +610,8 @@ class AsterEnv(brax_base.Env):
     def metric_names() -> tuple:
         return (
             "reward/target", "reward/safe", "reward/crash", "reward/smooth", "reward/shaping", "traversals",
-            "inverted_traversals", "inverted_traversals_strict", "traversal_dist", "traversal_att_err_deg", "payload_above_rotor_time",
-            "cable_slack_time", "speed_per_step", "crash", "crash/quad_ground", "crash/quad_wall",
+            "inverted_traversals", "inverted_traversals_strict", "traversal_dist", "traversal_att_err_deg",
+            "payload_above_rotor_time", "cable_slack_time", "speed_per_step", "crash", "crash/quad_ground", "crash/quad_wall",
             "crash/payload_ground", "crash/payload_wall", "crash/nonfinite", "terminated", "truncated",
             "track_completed", "completion_time",
         )
