@@ -28,7 +28,8 @@ are at the nominal vehicle (no domain randomisation on those episodes).
 Measured (2-core CPU, results/transitions/bank.json, results/policy/TRAINING.md): 151 of 384
 random problems solved (39 %) in 453 s (1.2 s per problem, three target steps each); the
 solved transitions pass the gate 0.46 / 0.61 / 0.76 s (p10 / p50 / p90) after the upright
-one, pushing forward over the top into it. From the states of a trained policy's own failed
+one, turning forward over the top into it (thrust axis along +x_T when horizontal in 149
+of 151). From the states of a trained policy's own failed
 inverted-after-upright gates, 43 of 117 were solved (37 %; 21 % at gates below 1 m, 62 %
 at 2.5-3 m). The optimiser is local: these are lower bounds on what is feasible.
 
