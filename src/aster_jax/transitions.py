@@ -168,17 +168,16 @@ def check(params: DynamicsParams, pb: Problem, u: jax.Array, cfg: ProblemConfig 
     env's traversal test held at step ``t_pass`` (the first) and both bodies stayed in the
     workspace until ``after_s`` after it; ``states`` (leaves (n_steps, ...)) are the states
     before each step."""
+    from aster_jax.env import EnvConfig, outside_workspace, traversal  # env imports this module
+
+    env_cfg = EnvConfig(L=cfg.L, eps_theta=cfg.eps_theta, workspace_lo=cfg.workspace_lo,
+                        workspace_hi=cfg.workspace_hi)
     lo, hi = jnp.asarray(cfg.workspace_lo), jnp.asarray(cfg.workspace_hi)
-    x_t = pb.gate_rot[:, 0]
 
     def body(s, a):
         s1 = dyn.step(params, s, jnp.tanh(a))
-        cross = (jnp.dot(s.x_q - pb.gate_pos, x_t) <= 0.0) & (jnp.dot(s1.x_q - pb.gate_pos, x_t) > 0.0)
-        dist = jnp.linalg.norm(s1.x_q - pb.gate_pos)
-        theta = so3.rotation_angle(pb.gate_rot.T @ so3.quat_to_rot(s1.quat))
-        trav = cross & (dist < cfg.L) & (theta < math.radians(cfg.eps_theta))
-        out = (jnp.any(s1.x_q < lo) | jnp.any(s1.x_q > hi) | jnp.any(s1.x_l < lo) | jnp.any(s1.x_l > hi)
-               | ~jnp.all(jnp.isfinite(s1.x_q)))
+        trav, _, _ = traversal(env_cfg, s.x_q, s1.x_q, so3.quat_to_rot(s1.quat), pb.gate_pos, pb.gate_rot)
+        out = outside_workspace(s1.x_q, lo, hi) | outside_workspace(s1.x_l, lo, hi) | ~jnp.all(jnp.isfinite(s1.x_q))
         return s1, (s, trav, out)
 
     _, (states, trav, out) = jax.lax.scan(body, pb.state, u)
