@@ -282,6 +282,7 @@ def test_export_refuses_a_checkpoint_of_an_incompatible_version(tmp_path, demo, 
     train.save_policy(future, net, params)
     data = json.loads((future / "network.json").read_text())
     (future / "network.json").write_text(json.dumps(data | {"layer_norm": True}))
+    train.write_digest(future)  # that version's own digest: the folder is whole, just newer
     with pytest.raises(export.IncompatibleCheckpointError, match="layer_norm"):
         export.load_checkpoint(future)
     rc, err = _cli([future, "--out", tmp_path / "out"], capsys)

@@ -140,10 +140,20 @@ def test_corrupt_checkpoint_and_bad_override_give_one_line_errors(tmp_path):
     assert corrupt.returncode == 2 and "Traceback" not in corrupt.stderr, corrupt.stderr[-2000:]
     last = corrupt.stderr.strip().splitlines()[-1]
     assert last.startswith("error: checkpoint") and "corrupt or does not match" in last
+    assert "state/" in last and "damaged" in last  # caught by the digest, before orbax reads garbage
     assert (tmp_path / "run" / "config.json").read_text() == config_before  # nothing lost
     assert len(_rows(tmp_path / "run")) == 4
     with pytest.raises(T.TrainError, match="not a run directory"):
         T.load_policy(tmp_path / "nowhere")
+    # one flipped byte in a parameter blob, which orbax itself may read without complaint
+    step2 = tmp_path / "run" / "checkpoints" / "2"
+    assert T.load_policy(step2).network.hidden_sizes == (32, 32)
+    blob = max((f for f in (step2 / "policy").rglob("*") if f.is_file()), key=lambda f: f.stat().st_size)
+    data = bytearray(blob.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    blob.write_bytes(bytes(data))
+    with pytest.raises(T.TrainError, match=f"{blob.relative_to(step2)} differs from its SHA-256"):
+        T.load_policy(step2)
 
 
 def test_smoke_preset_end_to_end_through_the_cli(tmp_path):

@@ -15,6 +15,10 @@ Run directory layout::
                              ``meta`` (JSON: iteration, env steps, network and full config)
     RUN_DIR/policy/          the final policy: ``params`` (orbax) + ``network.json``
 
+Each checkpoint and policy folder also holds ``files.sha256`` (every file's SHA-256). Loading
+checks it first, so a damaged folder gives a one-line error naming the file, and orbax never
+reads it; folders without the file (written before it existed) load unchecked.
+
 Tasks: ``aster`` (``aster_jax.env.AsterEnv``, the default) and ``point_mass`` (a 2-D point
 mass reaching a goal; a seconds-scale task for tests and debugging).
 
@@ -426,6 +430,7 @@ def save_policy(path: Path, network: NetworkConfig, params: PolicyParams) -> Non
     (tmp / "versions.json").write_text(json.dumps(writer_versions(), indent=2))
     with ocp.StandardCheckpointer() as ckpt:
         ckpt.save(tmp / "params", jax.device_get(params))
+    write_digest(tmp)
     shutil.rmtree(path, ignore_errors=True)
     tmp.rename(path)
 
@@ -444,6 +449,7 @@ def load_policy(path) -> Policy:
             if not steps:
                 raise TrainError(f"{path}: no policy and no checkpoint")
             path = path / "checkpoints" / str(steps[-1])
+        verify_digest(path)
         if (path / "network.json").exists():
             network = _network_from_json(json.loads((path / "network.json").read_text()))
             params_dir = path / "params"
@@ -471,6 +477,40 @@ def _checkpoint_steps(ckpt_dir: Path) -> list[int]:
     if not ckpt_dir.is_dir():
         return []
     return sorted(int(p.name) for p in ckpt_dir.iterdir() if p.name.isdigit() and p.is_dir())
+
+
+DIGEST = "files.sha256"  # one "sha256  relative/path" line per file of a checkpoint or policy folder
+
+
+def write_digest(folder: Path) -> None:
+    """Record every file's SHA-256 so that a later load can tell a damaged folder before orbax
+    reads it (orbax's readers fail on garbage, but leave background reads that print at exit)."""
+    import hashlib
+
+    folder = Path(folder)
+    lines = [f"{hashlib.sha256(f.read_bytes()).hexdigest()}  {f.relative_to(folder).as_posix()}"
+             for f in sorted(folder.rglob("*")) if f.is_file() and f.name != DIGEST]
+    tmp = folder / (DIGEST + ".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.rename(folder / DIGEST)
+
+
+def verify_digest(folder: Path) -> None:
+    """Raise ``TrainError`` naming the first file that differs from ``folder/files.sha256`` or
+    is missing. Folders written before digests existed (no file) pass unchecked."""
+    import hashlib
+
+    folder = Path(folder)
+    digest = folder / DIGEST
+    if not digest.is_file():
+        return
+    for line in digest.read_text().splitlines():
+        want, _, rel = line.partition("  ")
+        f = folder / rel
+        if not rel or not f.is_file():
+            raise TrainError(f"{folder}: file {rel or line!r} listed in {DIGEST} is missing")
+        if hashlib.sha256(f.read_bytes()).hexdigest() != want:
+            raise TrainError(f"{folder}: file {rel} differs from its SHA-256 in {DIGEST} (damaged)")
 
 
 # ============================================================================ the run
@@ -646,10 +686,13 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
     if resume is not None and manager.latest_step() is not None:
         step = manager.latest_step()
         try:
+            verify_digest(ckpt_dir / str(step))
             restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))
         except Exception as e:  # noqa: BLE001
+            manager.close()
+            why = _one_line(e) if isinstance(e, TrainError) else f"{type(e).__name__}: {_one_line(e)}"
             raise TrainError(f"checkpoint {ckpt_dir / str(step)} is corrupt or does not match this config: "
-                             f"{type(e).__name__}: {_one_line(e)}") from None
+                             f"{why}") from None
         state = restored["state"]
     # Ahead-of-time compile of the training program, on a thread while init compiles and runs.
     compiled: dict[int, Any] = {}
@@ -678,6 +721,8 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
             state=ocp.args.StandardSave(st), policy=ocp.args.StandardSave(st.params),
             meta=ocp.args.JsonSave(meta)))
         manager.wait_until_finished()
+        if primary:
+            write_digest(ckpt_dir / str(it))
 
     def get_compiled(n):  # a shorter last chunk needs its own program
         nonlocal compile_s
