@@ -166,8 +166,7 @@ def table3(args) -> list[Path]:
     out = _out(args)
     n = args.num_tracks if args.num_tracks else (8 if args.quick else 200)
     # The paper's sampler (SPEC §7), whatever sampler options the policy was trained with.
-    paper_sampler = dataclasses.replace(base, wp_min_separation=0.0, wp_height_inverted_lo=None)
-    tracks = ev.random_tracks(n, 10, paper_sampler, seed=args.seed)
+    tracks = ev.random_tracks(n, 10, ev.paper_sampler(base), seed=args.seed)
     results: dict[tuple[str, int], dict] = {}
     t0 = time.perf_counter()
     for param in ("m_l", "l"):

@@ -122,6 +122,19 @@ def test_random_tracks_equal_the_training_sampler():
         assert batch[i].time_limit_s == ref.time_limit_s == cfg.episode_length_s
 
 
+def test_random_eval_tracks_are_the_papers_whatever_the_run_trained_on():
+    """Sampler options that are not in the paper (training aids) leave ``--track random``
+    alone unless ``run_sampler`` asks for them."""
+    aided = EnvConfig(wp_min_separation=1.0, wp_height_inverted_lo=1.5, wp_inverted_max_drop=0.0)
+    paper = ev.resolve_tracks("random", 4, 10, 3, EnvConfig())
+    for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, aided), paper):
+        np.testing.assert_array_equal(a.pos, b.pos)
+    own = ev.resolve_tracks("random", 4, 10, 3, aided, run_sampler=True)
+    inv = np.concatenate([t.inverted for t in own]).astype(bool)
+    assert np.concatenate([t.pos[:, 2] for t in own])[inv].min() >= 1.5
+    assert not np.allclose(np.stack([t.pos for t in own]), np.stack([t.pos for t in paper]))
+
+
 def _random_linear_policy():
     """A fixed random feedback policy (its flights differ from track to track)."""
     w = 0.6 * jax.random.normal(jax.random.PRNGKey(7), (4, 37)) / math.sqrt(37)

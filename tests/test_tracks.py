@@ -152,6 +152,28 @@ def test_sampler_min_separation_and_inverted_height_options():
             EnvConfig(**bad)
 
 
+def test_sampler_inverted_max_drop_option():
+    """Off by default; on, an inverted waypoint lies in U(max(0.5, z_prev - drop), 3.0):
+    from z_prev = 3.0 with drop 0.5 that is U(2.5, 3.0) (mean 2.75); from z_prev = 1.0 the
+    bound is below 0.5 and the draws are unchanged. Upright waypoints never change."""
+    keys = jax.random.split(jax.random.PRNGKey(2), 4000)
+    for z_prev, lo in ((3.0, 2.5), (1.0, 0.5)):
+        prev = jnp.array([0.0, 0.0, z_prev])
+        draw = lambda sp: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp))(keys)  # noqa: E731
+        base_pos, base_rot = map(np.asarray, draw(tr.SamplerParams()))
+        pos, rot = map(np.asarray, draw(tr.SamplerParams(inverted_max_drop=0.5)))
+        inv = rot[:, 2, 2] < 0
+        np.testing.assert_array_equal(inv, base_rot[:, 2, 2] < 0)
+        np.testing.assert_allclose(pos[~inv], base_pos[~inv], atol=1e-6)
+        np.testing.assert_allclose(pos[:, :2], base_pos[:, :2], atol=1e-6)
+        assert pos[inv, 2].min() >= lo - 1e-5 and abs(np.mean(pos[inv, 2]) - (lo + 3.0) / 2) < 0.03
+        if lo == 0.5:
+            np.testing.assert_allclose(pos[inv, 2], base_pos[inv, 2], atol=1e-6)
+    assert tr.SamplerParams.from_config(EnvConfig(wp_inverted_max_drop=0.5)) == tr.SamplerParams(inverted_max_drop=0.5)
+    with pytest.raises(ValueError, match="wp_inverted_max_drop"):
+        EnvConfig(wp_inverted_max_drop=-1.0)
+
+
 def test_random_track_fits_workspace():
     t = tr.random_track(jax.random.PRNGKey(3), 10)
     assert t.n_waypoints == 10

@@ -132,3 +132,56 @@ def test_solve_and_check_find_a_transition_and_check_agrees_with_a_replay():
     assert np.linalg.norm(d) < 0.75 and np.dot(d, np.asarray(pb.gate_rot[:, 0])) > 0.0
     theta = float(so3.rotation_angle(pb.gate_rot.T @ so3.quat_to_rot(s.quat)))
     assert theta < math.radians(25.0)
+
+
+def _coasting_two_gate_problem():
+    """Upright and level at 2 m/s along x, 0.99 m before an upright gate at x = 1 m; the
+    inverted gate 1.5 m further on. At hover thrust the system coasts level (slowed only by
+    drag) through the upright gate about 0.5 s later."""
+    cfg = transitions.ProblemConfig(t_via=50, n_steps=120, tilt_max_deg=0.0, speed=(2.0, 2.0))
+    via_pos, via_rot = jnp.array([1.0, 0.0, 1.5]), tr.waypoint_rot(0.0, False)
+    gate_pos, gate_rot = jnp.array([2.5, 0.0, 2.0]), tr.waypoint_rot(0.0, True)
+    x0 = via_pos - jnp.array([0.99, 0.0, 0.0])
+    v = jnp.array([2.0, 0.0, 0.0])
+    state = dyn.make_state(P, x0, x_l=x0 - jnp.array([0.0, 0.0, float(P.l)]), v_q=v, v_l=v)
+    pb = transitions.Problem(state=state, gate_pos=gate_pos, gate_rot=gate_rot, prev_pos=via_pos,
+                             t_gate=jnp.float32(45.0), prev_rot=via_rot, t_via=jnp.float32(50.0))
+    return pb, cfg
+
+
+def test_two_gate_replay_passes_the_upright_gate_first():
+    pb, cfg = _coasting_two_gate_problem()
+    hover = jnp.zeros((cfg.n_steps, 4)).at[:, 0].set(math.atanh(2.0 / 3.5 - 1.0))
+    passed, t_pass, states, t_via = jax.jit(lambda p, u: transitions.replay(P, p, u, cfg))(pb, hover)
+    x = np.asarray(states.x_q[:, 0])
+    k = int(np.flatnonzero((x[:-1] < 1.0) & (x[1:] >= 1.0))[0])  # the step that crosses x = 1 m
+    assert 49 <= k <= 52  # 0.99 m at 2 m/s, slowed a little by drag
+    assert int(t_via) == k
+    assert not bool(passed)  # upright all the way: the inverted gate's attitude test fails
+    one_gate = pb.replace(t_via=jnp.float32(0.0))  # the start is at the upright gate: no step for it
+    assert int(jax.jit(lambda p, u: transitions.replay(P, p, u, cfg))(one_gate, hover)[3]) == -1
+
+
+def test_env_two_gate_bank_resets_keep_the_upright_gate_until_it_is_passed(tmp_path):
+    pb, cfg = _coasting_two_gate_problem()
+    hover = jnp.zeros((cfg.n_steps, 4)).at[:, 0].set(math.atanh(2.0 / 3.5 - 1.0))
+    _, _, states, t_via = transitions.replay(P, pb, hover, cfg)
+    t_via = int(t_via)
+    m = 80  # a made-up traversal step: the reset only reads the states before it
+    bank = transitions.TransitionBank(
+        states=jax.tree_util.tree_map(lambda x: x[None, :m], states), actions=jnp.tanh(hover)[None, :m],
+        t_pass=jnp.array([m - 1], jnp.int32), gate_pos=pb.gate_pos[None], gate_rot=pb.gate_rot[None],
+        via_pos=pb.prev_pos[None], via_rot=pb.prev_rot[None], t_via_pass=jnp.array([t_via], jnp.int32))
+    path = tmp_path / "two.npz"
+    transitions.save_bank(path, bank)
+    assert int(transitions.load_bank(path).t_via_pass[0]) == t_via
+    assert int(transitions.load_bank(BANK).t_via_pass.max()) == -1  # one-gate banks read as before
+    env = AsterEnv(EnvConfig(hdss=hdss.HDSSConfig(hdss_fraction=0.0), transition_bank=str(path), p_transition=1.0))
+    ps = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 256)).pipeline_state
+    k = np.argmin(np.linalg.norm(np.asarray(states.x_q[:m])[None] - np.asarray(ps.sys.x_q)[:, None], axis=2), axis=1)
+    before = k <= t_via
+    assert abs(before.mean() - (t_via + 1) / (m - 1)) < 0.1  # k uniform in [0, m - 1); sd 0.03
+    np.testing.assert_allclose(ps.wp_pos[before, 0], np.broadcast_to(pb.prev_pos, (before.sum(), 3)), atol=1e-6)
+    np.testing.assert_allclose(ps.wp_pos[before, 1], np.broadcast_to(pb.gate_pos, (before.sum(), 3)), atol=1e-6)
+    np.testing.assert_allclose(ps.wp_rot[before, 0], np.broadcast_to(pb.prev_rot, (before.sum(), 3, 3)), atol=1e-6)
+    np.testing.assert_allclose(ps.wp_pos[~before, 0], np.broadcast_to(pb.gate_pos, ((~before).sum(), 3)), atol=1e-6)

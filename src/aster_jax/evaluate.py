@@ -139,12 +139,23 @@ def random_tracks(count: int, n_waypoints: int = 10, config: Optional[EnvConfig]
     return out
 
 
+# Sampler options that are not in the paper (training aids); the paper's random tracks leave them off.
+_TRAINING_ONLY_SAMPLER = {"wp_min_separation": 0.0, "wp_height_inverted_lo": None, "wp_inverted_max_drop": None}
+
+
+def paper_sampler(config: EnvConfig) -> EnvConfig:
+    """``config`` with the sampler options that are not in the paper reset to off, so that
+    random evaluation tracks are the paper's whatever a policy was trained on."""
+    return dataclasses.replace(config, **_TRAINING_ONLY_SAMPLER)
+
+
 def resolve_tracks(spec: str, num_tracks: int = 200, num_waypoints: int = 10, seed: int = 0,
-                   config: Optional[EnvConfig] = None) -> list[tr.Track]:
-    """``random`` -> ``num_tracks`` random tracks; a named track; or a JSON track file."""
+                   config: Optional[EnvConfig] = None, run_sampler: bool = False) -> list[tr.Track]:
+    """``random`` -> ``num_tracks`` random tracks (the paper's sampler, or with
+    ``run_sampler`` the run's own options as in ``config``); a named track; or a JSON track file."""
     config = config if config is not None else EnvConfig()
     if spec == "random":
-        return random_tracks(num_tracks, num_waypoints, config, seed)
+        return random_tracks(num_tracks, num_waypoints, config if run_sampler else paper_sampler(config), seed)
     key = spec.lower().replace("-", "_").replace(" ", "_")
     if key in tr.NAMED_TRACKS:
         return [tr.named_track(key)]
@@ -565,8 +576,11 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("policy", metavar="POLICY", help="run directory, its policy/ folder, or a checkpoint folder")
     p.add_argument("--track", action="append", default=None, metavar="NAME|FILE|random",
                    help=f"track to fly: a named track ({', '.join(tr.NAMED_TRACKS)}), a JSON track file, or "
-                        "'random' (--num-tracks random tracks from the training sampler); repeatable "
-                        "(default: ribbon)")
+                        "'random' (--num-tracks random tracks from the paper's sampler, SPEC §7); "
+                        "repeatable (default: ribbon)")
+    p.add_argument("--run-sampler", action="store_true",
+                   help="draw random tracks with the run's own sampler options (wp_min_separation, "
+                        "wp_height_inverted_lo, wp_inverted_max_drop) instead of the paper's")
     p.add_argument("--num-tracks", type=int, default=200, help="random tracks to fly (default 200, the paper's)")
     p.add_argument("--num-waypoints", type=int, default=10, help="waypoints per random track (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random tracks (default 0)")
@@ -601,7 +615,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     policy, base_cfg, run_dir = load_eval_policy(args.policy)
     tracks: list[tr.Track] = []
     for spec in specs:
-        tracks += resolve_tracks(spec, args.num_tracks, args.num_waypoints, args.seed, base_cfg)
+        tracks += resolve_tracks(spec, args.num_tracks, args.num_waypoints, args.seed, base_cfg, args.run_sampler)
     cfg = eval_env_config(base_cfg, args.payload_mass_scale, args.cable_length_scale, tracks)
     out = Path(args.out) if args.out else Path(run_dir) / "eval"
     try:

@@ -104,6 +104,7 @@ class SamplerParams:
     heading_noise: float = struct.field(pytree_node=False, default=math.radians(45.0))  # rad
     min_separation: float = struct.field(pytree_node=False, default=0.0)  # m, horizontal offset >= this
     inverted_height_lo: float = struct.field(pytree_node=False, default=0.5)  # m, inverted wps: U(this, hi)
+    inverted_max_drop: float = struct.field(pytree_node=False, default=math.inf)  # m, inverted wp >= prev z - this
 
     @classmethod
     def from_config(cls, cfg: Any) -> "SamplerParams":
@@ -118,6 +119,7 @@ class SamplerParams:
             min_separation=float(cfg.wp_min_separation),
             inverted_height_lo=float(cfg.wp_height_inverted_lo if cfg.wp_height_inverted_lo is not None
                                      else cfg.wp_height[0]),
+            inverted_max_drop=float(cfg.wp_inverted_max_drop if cfg.wp_inverted_max_drop is not None else math.inf),
         )
 
 
@@ -136,7 +138,7 @@ def sample_next_waypoint(key: jax.Array, prev_pos: jax.Array, sp: SamplerParams)
     mirrored = prev_pos[:2] - d
     xy = jnp.clip(jnp.where(jnp.abs(cand) > lim, mirrored, cand), -lim, lim)
     inverted = u[4] < sp.p_inverted
-    z = _height(sp, u[2], inverted)
+    z = _height(sp, u[2], inverted, prev_pos[2])
     pos = jnp.concatenate([xy, z[None]])
     step = xy - prev_pos[:2]
     yaw = jnp.arctan2(step[1], step[0]) + sp.heading_noise * (2.0 * u[3] - 1.0)
@@ -144,10 +146,13 @@ def sample_next_waypoint(key: jax.Array, prev_pos: jax.Array, sp: SamplerParams)
     return pos, rot
 
 
-def _height(sp: SamplerParams, u: jax.Array, inverted: jax.Array) -> jax.Array:
+def _height(sp: SamplerParams, u: jax.Array, inverted: jax.Array, prev_z=None) -> jax.Array:
     """Absolute waypoint height: ``U(height_lo, height_hi)``; inverted ones
-    ``U(inverted_height_lo, height_hi)`` (room below to roll out of an inverted pass)."""
+    ``U(inverted_height_lo, height_hi)`` (room below to roll out of an inverted pass), and no
+    lower than ``inverted_max_drop`` below the previous waypoint ``prev_z`` when that is finite."""
     lo = jnp.where(inverted, sp.inverted_height_lo, sp.height_lo)
+    if prev_z is not None and math.isfinite(sp.inverted_max_drop):
+        lo = jnp.where(inverted, jnp.clip(prev_z - sp.inverted_max_drop, lo, sp.height_hi), lo)
     return lo + (sp.height_hi - lo) * u
 
 
