@@ -49,8 +49,7 @@ def problems(seed: int, n: int, batch: int, params, sp, cfg):
     for b in range(-(-n // batch)):
         keys = jax.random.split(jax.random.fold_in(key, b), batch)
         out.append(jax.vmap(lambda k: T.sample_problem(k, params, sp, cfg))(keys))
-    cat = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n], *out)
-    return cat.replace(prev_rot=None, t_via=jnp.zeros(n))  # one-gate problems: the start is at the upright gate
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n], *out)
 
 
 def initial_actions(params, pb: T.Problem, n_steps: int, push_steps: int = 25, rate: float = 0.5):

@@ -154,8 +154,8 @@ class EnvConfig:
     wp_inverted_max_drop: Optional[float] = None
     """m, an inverted sampled waypoint lies at most this far below the waypoint before it: its
     height is U(max(lo, z_prev - this), wp_height[1]) (None: no limit, the paper's ranges).
-    Not in the paper: the gates it removes are the ones an optimiser cannot fly
-    (results/transitions/sampler_feasibility.md)."""
+    Not in the paper: of 19 inverted gates more than 1 m below an upright one, the transition
+    optimiser flew none (results/transitions/sampler_feasibility.md)."""
     p_inverted_after_seed: Optional[float] = None
     """probability that the waypoint after an HDSS-seeded one is inverted, so that entering an
     inverted gate from flight is practised right after the seeded traversal (None: p_inverted;
@@ -313,7 +313,8 @@ def _validate(cfg: EnvConfig) -> None:
     if cfg.p_inverted_after_seed is not None and not (number(cfg.p_inverted_after_seed)
                                                        and 0.0 <= cfg.p_inverted_after_seed <= 1.0):
         fail("p_inverted_after_seed", "must be None or a probability in [0, 1]")
-    if cfg.wp_inverted_max_drop is not None and not (number(cfg.wp_inverted_max_drop) and cfg.wp_inverted_max_drop >= 0):
+    if cfg.wp_inverted_max_drop is not None and not (number(cfg.wp_inverted_max_drop)
+                                                       and cfg.wp_inverted_max_drop >= 0.0):
         fail("wp_inverted_max_drop", "must be None or a non-negative number of metres")
     if cfg.wp_height_inverted_lo is not None and not (
             number(cfg.wp_height_inverted_lo) and cfg.wp_height[0] <= cfg.wp_height_inverted_lo <= cfg.wp_height[1]):
@@ -684,9 +685,7 @@ class AsterEnv(brax_base.Env):
 
     def _bank_start(self, key):
         """A state drawn uniformly along a banked transition before its traversal:
-        ``(use, sys, prev_action, wp_pos (2, 3), wp_rot (2, 3, 3))``. The waypoints are [the
-        inverted gate, a sampled one], or [the upright gate, the inverted gate] for a state of a
-        two-gate transition before it passes the upright gate."""
+        ``(use, sys, prev_action, wp_pos (2, 3), wp_rot (2, 3, 3))``."""
         bank = self._bank
         k_use, k_i, k_k, k_wp = jax.random.split(key, 4)
         use = jax.random.uniform(k_use) < self.cfg.p_transition
@@ -696,11 +695,7 @@ class AsterEnv(brax_base.Env):
         hover = dyn.command_to_action(self.nominal, dyn.hover_thrust(self.nominal), jnp.zeros(3))
         a_prev = jnp.where(k > 0, bank.actions[i, jnp.maximum(k - 1, 0)], hover)  # k = 0: not the plan's first
         p2, r2 = tr.sample_next_waypoint(k_wp, bank.gate_pos[i], self.sampler)
-        # two-gate transitions: before the upright gate's traversal it is the current waypoint
-        before = k <= bank.t_via_pass[i]
-        wp_pos = jnp.where(before, jnp.stack([bank.via_pos[i], bank.gate_pos[i]]), jnp.stack([bank.gate_pos[i], p2]))
-        wp_rot = jnp.where(before, jnp.stack([bank.via_rot[i], bank.gate_rot[i]]), jnp.stack([bank.gate_rot[i], r2]))
-        return use, sys, a_prev, wp_pos, wp_rot
+        return use, sys, a_prev, jnp.stack([bank.gate_pos[i], p2]), jnp.stack([bank.gate_rot[i], r2])
 
     def _resample_queue(self, operand):
         """Training queue after a traversal: [next, a fresh waypoint after next]."""

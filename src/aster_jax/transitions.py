@@ -68,8 +68,7 @@ class ProblemConfig:
     """Settings of the transition problems and of the optimiser (chosen here)."""
 
     n_steps: int = 150  # control steps optimised (1.5 s)
-    t_gate: tuple = (45, 60, 75)  # target traversal steps after the upright gate, tried per problem
-    t_via: int = 0  # steps from the start to the upright gate; 0: start at it (see sample_problem)
+    t_gate: tuple = (45, 60, 75)  # target traversal steps tried for each problem (build_bank)
     speed: tuple = (1.0, 4.0)  # m/s at the upright gate, along its x_T
     tilt_max_deg: float = 20.0  # random tilt of the body at the upright gate
     iterations: int = 600  # Adam steps
@@ -83,13 +82,11 @@ class ProblemConfig:
 
 @struct.dataclass
 class Problem:
-    state: SystemState  # the system at the start (at the upright gate when t_via == 0)
+    state: SystemState  # the system at the upright gate
     gate_pos: jax.Array  # (3,) the inverted gate
     gate_rot: jax.Array  # (3, 3) its R_T^W
     prev_pos: jax.Array  # (3,) the upright gate
-    t_gate: jax.Array  # () float32, target traversal step, counted from the upright gate
-    prev_rot: jax.Array = None  # (3, 3) the upright gate's R_T^W (needed when t_via > 0)
-    t_via: jax.Array = 0.0  # () float32: target step of the upright gate; 0: the start is at it
+    t_gate: jax.Array  # () float32, target traversal step
 
 
 @struct.dataclass
@@ -99,9 +96,6 @@ class TransitionBank:
     t_pass: jax.Array  # (n,) int32: step t_pass (from states[t_pass]) traverses the gate
     gate_pos: jax.Array  # (n, 3)
     gate_rot: jax.Array  # (n, 3, 3)
-    via_pos: jax.Array = None  # (n, 3) the upright gate passed first (two-gate transitions)
-    via_rot: jax.Array = None  # (n, 3, 3)
-    t_via_pass: jax.Array = None  # (n,) int32: step that traverses the upright gate; -1: none
 
     @property
     def size(self) -> int:
@@ -111,11 +105,7 @@ class TransitionBank:
 def sample_problem(key: jax.Array, params: DynamicsParams, sp: tr.SamplerParams, cfg: ProblemConfig) -> Problem:
     """An upright gate from the training sampler, the inverted gate after it, and the system
     at the upright gate (speed ``cfg.speed`` along its x_T, tilted up to ``tilt_max_deg``,
-    payload hanging below, moving with it).
-
-    With ``cfg.t_via > 0`` (two-gate problems) the system starts ``t_via`` steps earlier on
-    the straight line through the upright gate along its x_T (same speed, tilt and payload),
-    so the approach to the upright gate is free as well and both gates must be passed."""
+    payload hanging below, moving with it)."""
     k1, k2, k3, k4, k5 = jax.random.split(key, 5)
     p1, r1 = tr.sample_first_waypoint(k1, sp.replace(p_inverted=0.0))
     p2, r2 = tr.sample_next_waypoint(k2, p1, sp.replace(p_inverted=1.0))
@@ -125,12 +115,10 @@ def sample_problem(key: jax.Array, params: DynamicsParams, sp: tr.SamplerParams,
     tilt = so3.quat_to_rot(so3.quat_exp(axis * jnp.deg2rad(cfg.tilt_max_deg) * jax.random.uniform(k5)))
     R = tilt @ r1
     v = speed * r1[:, 0]
-    x0 = p1 - v * (cfg.t_via * params.dt)
-    x_l = x0 - params.l * R[:, 2]
-    state = dyn.make_state(params, x0, x_l=x_l, v_q=v, v_l=v, quat=so3.rot_to_quat(R))
+    x_l = p1 - params.l * R[:, 2]
+    state = dyn.make_state(params, p1, x_l=x_l, v_q=v, v_l=v, quat=so3.rot_to_quat(R))
     t_gate = jnp.asarray(cfg.t_gate, jnp.float32)[jax.random.randint(jax.random.fold_in(k5, 1), (), 0, len(cfg.t_gate))]
-    return Problem(state=state, gate_pos=p2, gate_rot=r2, prev_pos=p1, t_gate=t_gate, prev_rot=r1,
-                   t_via=jnp.float32(cfg.t_via))
+    return Problem(state=state, gate_pos=p2, gate_rot=r2, prev_pos=p1, t_gate=t_gate)
 
 
 def _rollout(params, state, u):
@@ -141,30 +129,21 @@ def _rollout(params, state, u):
     return jax.lax.scan(body, state, u)[1]
 
 
-def _gate_cost(traj, R, idx, t, pos, rot):
-    """Near step ``t``: at ``pos``, thrust axis along ``z_T``, moving along ``+x_T``."""
-    w = jax.nn.softmax(-(((idx + 1.0) - t) / 2.0) ** 2)  # around the target step
-    d = traj.x_q - pos
-    cost_pos = jnp.sum(w * jnp.sum(d * d, -1)) / 0.2**2
-    cos_err = jnp.einsum("ti,i->t", R[:, :, 2], rot[:, 2])  # thrust axis . z_T
-    att = jnp.sum(w * (1.0 - cos_err)) / (1.0 - math.cos(0.3))
-    vel = jnp.sum(w * jax.nn.relu(1.0 - traj.v_q @ rot[:, 0]) ** 2)
-    return cost_pos + att + vel
-
-
 def _cost(u, params, pb: Problem, cfg: ProblemConfig):
     traj = _rollout(params, pb.state, u)
     idx = jnp.arange(cfg.n_steps, dtype=jnp.float32)
+    w = jax.nn.softmax(-(((idx + 1.0) - pb.t_gate) / 2.0) ** 2)  # around the target step
     R = jax.vmap(so3.quat_to_rot)(traj.quat)
-    t_end = pb.t_via + pb.t_gate
-    gates = _gate_cost(traj, R, idx, t_end, pb.gate_pos, pb.gate_rot)
-    if pb.prev_rot is not None:  # the upright gate first (weight 0 when the start is at it)
-        gates = gates + jnp.where(pb.t_via > 0, _gate_cost(traj, R, idx, pb.t_via, pb.prev_pos, pb.prev_rot), 0.0)
-    alive = (idx + 1.0) <= t_end + cfg.after_s / params.dt
+    d = traj.x_q - pb.gate_pos
+    pos = jnp.sum(w * jnp.sum(d * d, -1)) / 0.2**2
+    cos_err = jnp.einsum("ti,i->t", R[:, :, 2], pb.gate_rot[:, 2])  # thrust axis . z_T
+    att = jnp.sum(w * (1.0 - cos_err)) / (1.0 - math.cos(0.3))
+    vel = jnp.sum(w * jax.nn.relu(1.0 - traj.v_q @ pb.gate_rot[:, 0]) ** 2)
+    alive = (idx + 1.0) <= pb.t_gate + cfg.after_s / params.dt
     floor = jnp.sum(alive * (jax.nn.relu(0.35 - traj.x_q[:, 2]) ** 2 + jax.nn.relu(0.25 - traj.x_l[:, 2]) ** 2))
     z_lB = jnp.einsum("ti,ti->t", R[:, :, 2], traj.x_l - traj.x_q)
     above = jnp.sum(alive * jax.nn.relu(z_lB) ** 2)
-    return gates + 100.0 * floor + 10.0 * above
+    return pos + att + vel + 100.0 * floor + 10.0 * above
 
 
 _HOVER_U = math.atanh(2.0 / 3.5 - 1.0)  # pre-tanh collective of the hover thrust, nominal vehicle
@@ -191,53 +170,25 @@ def check(params: DynamicsParams, pb: Problem, u: jax.Array, cfg: ProblemConfig 
     """Replay the actions ``tanh(u)``: ``(passed, t_pass, states)`` where ``passed`` means the
     env's traversal test held at step ``t_pass`` (the first) and both bodies stayed in the
     workspace until ``after_s`` after it; ``states`` (leaves (n_steps, ...)) are the states
-    before each step. Two-gate problems (``t_via > 0``) must first traverse the upright gate,
-    as the env counts gates: one after the other (``replay`` also returns that step)."""
-    passed, t_pass, states, _ = replay(params, pb, u, cfg)
-    return passed, t_pass, states
-
-
-def replay(params: DynamicsParams, pb: Problem, u: jax.Array, cfg: ProblemConfig = ProblemConfig()):
-    """``check`` plus ``t_via_pass``: the step that traverses the upright gate (-1 when the
-    problem starts at it)."""
+    before each step."""
     from aster_jax.env import EnvConfig, outside_workspace, traversal  # env imports this module
 
     env_cfg = EnvConfig(L=cfg.L, eps_theta=cfg.eps_theta, workspace_lo=cfg.workspace_lo,
                         workspace_hi=cfg.workspace_hi)
     lo, hi = jnp.asarray(cfg.workspace_lo), jnp.asarray(cfg.workspace_hi)
 
-    two = pb.prev_rot is not None
-    via_rot = pb.prev_rot if two else pb.gate_rot
-
-    def body(c, a):
-        s, via_done = c  # via_done: the upright gate is behind (always, when the start is at it)
+    def body(s, a):
         s1 = dyn.step(params, s, jnp.tanh(a))
-        R1 = so3.quat_to_rot(s1.quat)
-        trav, _, _ = traversal(env_cfg, s.x_q, s1.x_q, R1, pb.gate_pos, pb.gate_rot)
-        trav_via, _, _ = traversal(env_cfg, s.x_q, s1.x_q, R1, pb.prev_pos, via_rot)
-        trav_via = trav_via & ~via_done
+        trav, _, _ = traversal(env_cfg, s.x_q, s1.x_q, so3.quat_to_rot(s1.quat), pb.gate_pos, pb.gate_rot)
         out = outside_workspace(s1.x_q, lo, hi) | outside_workspace(s1.x_l, lo, hi) | ~jnp.all(jnp.isfinite(s1.x_q))
-        return (s1, via_done | trav_via), (s, trav & via_done, trav_via, out)
+        return s1, (s, trav, out)
 
-    via0 = jnp.logical_not(jnp.asarray(pb.t_via) > 0) if two else jnp.bool_(True)
-    _, (states, trav, trav_via, out) = jax.lax.scan(body, (pb.state, via0), u)
+    _, (states, trav, out) = jax.lax.scan(body, pb.state, u)
     t_pass = jnp.argmax(trav)
-    t_via_pass = jnp.where(jnp.any(trav_via), jnp.argmax(trav_via), -1)
     steps = jnp.arange(cfg.n_steps)
     early_out = jnp.any(out & (steps <= t_pass + int(round(cfg.after_s / params.dt))))
     passed = jnp.any(trav) & ~early_out & (t_pass + cfg.after_s / params.dt < cfg.n_steps)
-    return passed, t_pass.astype(jnp.int32), states, t_via_pass.astype(jnp.int32)
-
-
-def _one_gate(cfg: ProblemConfig) -> ProblemConfig:
-    return dataclasses.replace(cfg, t_via=0, n_steps=cfg.n_steps - cfg.t_via)
-
-
-def _at_upright_gate(params: DynamicsParams, pb: Problem, cfg: ProblemConfig) -> Problem:
-    """The one-gate problem of a two-gate one: the start moved along its velocity to the gate."""
-    shift = pb.state.v_q * (cfg.t_via * params.dt)
-    state = pb.state.replace(x_q=pb.state.x_q + shift, x_l=pb.state.x_l + shift)
-    return Problem(state=state, gate_pos=pb.gate_pos, gate_rot=pb.gate_rot, prev_pos=pb.prev_pos, t_gate=pb.t_gate)
+    return passed, t_pass.astype(jnp.int32), states
 
 
 def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optional[DynamicsParams] = None,
@@ -259,39 +210,26 @@ def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optiona
         def one(pb):
             def per_t(t):
                 p = pb.replace(t_gate=t)
-                if cfg.t_via == 0:
-                    u, loss = solve(params, p, cfg)
-                    passed, t_pass, states, t_via = replay(params, p, u, cfg)
-                    return jnp.tanh(u), loss, passed, t_pass, states, t_via
-                # Two gates: start from coasting to the upright gate, then the one-gate solution
-                # from there (a local optimiser finds little from hover alone); keep the better.
-                u_init = jnp.concatenate([jnp.zeros((cfg.t_via, 4)).at[:, 0].set(_HOVER_U),
-                                          solve(params, _at_upright_gate(params, p, cfg), _one_gate(cfg))[0]])
-                u, loss = solve(params, p, cfg, u_init)
-                ok_opt, t_pass, states, t_via = replay(params, p, u, cfg)
-                ok_init, t_pass0, states0, t_via0 = replay(params, p, u_init, cfg)
-                use0 = ok_init & ~ok_opt
-                sel = lambda a, b: jnp.where(use0, b, a)  # noqa: E731
-                return (jnp.tanh(sel(u, u_init)), loss, ok_opt | ok_init, sel(t_pass, t_pass0),
-                        jax.tree_util.tree_map(sel, states, states0), sel(t_via, t_via0))
+                u, loss = solve(params, p, cfg)
+                passed, t_pass, states = check(params, p, u, cfg)
+                return jnp.tanh(u), loss, passed, t_pass, states
 
-            a, loss, passed, t_pass, states, t_via = jax.vmap(per_t)(tg)
+            a, loss, passed, t_pass, states = jax.vmap(per_t)(tg)
             j = jnp.argmax(passed)
             pick = lambda x: x[j]  # noqa: E731
             return (pick(a), pick(loss), jnp.any(passed), pick(t_pass),
-                    jax.tree_util.tree_map(pick, states), pick(t_via))
+                    jax.tree_util.tree_map(pick, states))
 
-        a, loss, passed, t_pass, states, t_via = jax.vmap(one)(pbs)
-        return pbs, a, loss, passed, t_pass, states, t_via
+        a, loss, passed, t_pass, states = jax.vmap(one)(pbs)
+        return pbs, a, loss, passed, t_pass, states
 
     kept, t0, n_seen = [], time.perf_counter(), 0
     for b in range(n_batches):
-        pbs, a, loss, passed, t_pass, states, t_via = jax.device_get(
-            run(jax.random.split(jax.random.fold_in(key, b), batch)))
+        pbs, a, loss, passed, t_pass, states = jax.device_get(run(jax.random.split(jax.random.fold_in(key, b), batch)))
         n_seen += batch
         ok = np.asarray(passed)
         kept.append((jax.tree_util.tree_map(lambda x: x[ok], states), a[ok], t_pass[ok], pbs.gate_pos[ok],
-                     pbs.gate_rot[ok], pbs.prev_pos[ok], pbs.prev_rot[ok], t_via[ok]))
+                     pbs.gate_rot[ok]))
         if progress:
             n_kept = sum(int(k[2].shape[0]) for k in kept)
             print(f"transition bank: batch {b + 1}/{n_batches}, {n_kept}/{n_seen} banked "
@@ -302,9 +240,7 @@ def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optiona
     m = int(t_pass.max()) + 1 if t_pass.size else 1
     bank = TransitionBank(states=jax.tree_util.tree_map(lambda x: x[:, :m], states),
                           actions=cat(*[k[1] for k in kept])[:, :m], t_pass=t_pass,
-                          gate_pos=cat(*[k[3] for k in kept]), gate_rot=cat(*[k[4] for k in kept]),
-                          via_pos=cat(*[k[5] for k in kept]), via_rot=cat(*[k[6] for k in kept]),
-                          t_via_pass=cat(*[k[7] for k in kept]).astype(np.int32))
+                          gate_pos=cat(*[k[3] for k in kept]), gate_rot=cat(*[k[4] for k in kept]))
     stats = {"problems": n_seen, "banked": bank.size, "seconds": time.perf_counter() - t0}
     return bank, stats
 
@@ -314,30 +250,19 @@ _STATE_FIELDS = ("x_q", "v_q", "quat", "omega", "thrust", "x_l", "v_l", "taut", 
 
 def save_bank(path: str | os.PathLike, bank: TransitionBank) -> None:
     arrays = {f"state_{f}": np.asarray(getattr(bank.states, f)) for f in _STATE_FIELDS}
-    if bank.t_via_pass is not None:
-        arrays.update(via_pos=np.asarray(bank.via_pos), via_rot=np.asarray(bank.via_rot),
-                      t_via_pass=np.asarray(bank.t_via_pass))
     np.savez_compressed(path, actions=np.asarray(bank.actions), t_pass=np.asarray(bank.t_pass),
                         gate_pos=np.asarray(bank.gate_pos), gate_rot=np.asarray(bank.gate_rot), **arrays)
 
 
 def load_bank(path: str | os.PathLike) -> TransitionBank:
-    """Read a bank written by ``save_bank``; a missing or malformed file raises ValueError.
-    Banks without the upright gate (written before two-gate transitions) read as one-gate
-    banks: ``t_via_pass`` -1, the upright gate at the first state."""
+    """Read a bank written by ``save_bank``; a missing or malformed file raises ValueError."""
     try:
         with np.load(path) as z:
             states = SystemState(**{f: jnp.asarray(z[f"state_{f}"]) for f in _STATE_FIELDS})
-            n = z["t_pass"].shape[0]
-            two = "t_via_pass" in z.files
             bank = TransitionBank(states=states, actions=jnp.asarray(z["actions"], jnp.float32),
                                   t_pass=jnp.asarray(z["t_pass"], jnp.int32),
                                   gate_pos=jnp.asarray(z["gate_pos"], jnp.float32),
-                                  gate_rot=jnp.asarray(z["gate_rot"], jnp.float32),
-                                  via_pos=jnp.asarray(z["via_pos"] if two else z["state_x_q"][:, 0], jnp.float32),
-                                  via_rot=jnp.asarray(z["via_rot"] if two else np.tile(np.eye(3), (n, 1, 1)),
-                                                      jnp.float32),
-                                  t_via_pass=jnp.asarray(z["t_via_pass"] if two else np.full(n, -1), jnp.int32))
+                                  gate_rot=jnp.asarray(z["gate_rot"], jnp.float32))
     except (OSError, KeyError, ValueError, TypeError) as e:
         raise ValueError(f"transition bank {path}: cannot read it ({type(e).__name__}: {e})") from None
     n, m = bank.actions.shape[:2]
@@ -345,6 +270,4 @@ def load_bank(path: str | os.PathLike) -> TransitionBank:
         raise ValueError(f"transition bank {path}: inconsistent or empty arrays")
     if int(jnp.max(bank.t_pass)) >= m or int(jnp.min(bank.t_pass)) < 1:
         raise ValueError(f"transition bank {path}: t_pass outside the stored steps")
-    if bank.t_via_pass.shape != (n,) or bool(jnp.any(bank.t_via_pass >= bank.t_pass)):
-        raise ValueError(f"transition bank {path}: the upright gate's step must come before t_pass")
     return bank
