@@ -5,7 +5,11 @@ waypoints passed; the first gate not passed is where the flight ended. This rege
 same tracks (``evaluate.random_tracks``, same count and seed 0, the paper's sampler) and
 counts, for every gate a policy reached, whether it was passed, by kind: ``I`` inverted,
 ``U`` upright, after an inverted (``<-I``) or upright (``<-U``) gate, or first (``<-start``,
-from the hover start 1 m behind it); and the inverted gates by height.
+from the hover start 1 m behind it); the inverted gates by height; and the inverted gates
+after upright ones split into those at least 1 m high and less than 0.5 m below their
+predecessor (what ``EnvConfig(wp_height_inverted_lo=1.0, wp_inverted_max_drop=0.5)``
+samples) and the rest (results/transitions/sampler_feasibility.md: the optimiser flew 3 of
+31 below 1 m and none of 19 more than 1 m below an upright gate).
 
     .venv/bin/aster-jax eval results/policy --track random --no-figure --out /tmp/ev
     .venv/bin/python benchmarks/gate_pass_rates.py /tmp/ev/metrics.csv
@@ -23,9 +27,15 @@ from aster_jax import evaluate
 from aster_jax import tracks as tr
 
 
+def reachable(z: float, z_prev: float) -> bool:
+    """An inverted gate at least 1 m high and less than 0.5 m below the gate before it."""
+    return z >= 1.0 and z_prev - z < 0.5
+
+
 def gate_pass_rates(rows: list[dict], n_waypoints: int = 10, seed: int = 0):
     """``(by_kind, by_height)``: ``{kind: (failed, reached)}`` and ``{height: (failed, reached)}``
-    for inverted gates (heights rounded to 0.5 m)."""
+    for inverted gates (heights rounded to 0.5 m). Kinds include ``I<-U reachable`` and
+    ``I<-U low/dropping`` (see ``reachable``), a split of ``I<-U``."""
     tracks = evaluate.random_tracks(len(rows), n_waypoints, seed=seed)
     failed, reached = collections.Counter(), collections.Counter()
     h_failed, h_reached = collections.Counter(), collections.Counter()
@@ -36,11 +46,17 @@ def gate_pass_rates(rows: list[dict], n_waypoints: int = 10, seed: int = 0):
             before = "start" if i == 0 else ("I" if inv[i - 1] else "U")
             kind = ("I" if inv[i] else "U") + "<-" + before
             reached[kind] += 1
+            sub = None
+            if kind == "I<-U":
+                sub = "I<-U " + ("reachable" if reachable(float(t.pos[i][2]), float(t.pos[i - 1][2])) else "low/dropping")
+                reached[sub] += 1
             h = round(float(t.pos[i][2]) * 2) / 2
             if inv[i]:
                 h_reached[h] += 1
             if i == k:
                 failed[kind] += 1
+                if sub is not None:
+                    failed[sub] += 1
                 if inv[i]:
                     h_failed[h] += 1
     return ({k: (failed[k], reached[k]) for k in sorted(reached)},
@@ -55,7 +71,7 @@ def main(argv=None):
     by_kind, by_height = gate_pass_rates(rows)
     print(f"{len(rows)} random tracks; gate kind: passed / reached")
     for kind, (f, n) in by_kind.items():
-        print(f"  {kind:9s} {n - f:4d} / {n:4d}  ({(n - f) / n:.0%})")
+        print(f"  {kind:20s} {n - f:4d} / {n:4d}  ({(n - f) / n:.0%})")
     print("inverted gates by height: passed / reached")
     for h, (f, n) in by_height.items():
         print(f"  z ~ {h:.1f} m: {n - f} / {n}")

@@ -15,6 +15,7 @@ import pytest
 
 from aster_jax import dynamics as dyn
 from aster_jax import hdss, so3
+from aster_jax import tracks as tr
 from aster_jax.env import (
     OBS_SIZE, AsterEnv, EnvConfig, observation, reward_crash, reward_safe, reward_smooth, reward_target,
     traversal, wrap_for_brax_training,
@@ -433,7 +434,6 @@ def test_inverted_tolerance_curriculum_shrinks_linearly_and_only_for_inverted_tr
     out, _ = crossing(roll_deg=30.0, step=step, reset=reset, clock=0)
     assert float(out.metrics["traversals"]) == 0.0
     # Evaluation (track mode) keeps eps_theta whatever the clock.
-    from aster_jax import tracks as tr
     track_env = AsterEnv(cfg, track=tr.named_track("ribbon"))
     out, _ = crossing(inverted_gate=True, roll_deg=80.0, step=jax.jit(track_env.step),
                       reset=jax.jit(track_env.reset), clock=0)
@@ -444,3 +444,28 @@ def test_inverted_tolerance_curriculum_shrinks_linearly_and_only_for_inverted_tr
     s = s.replace(pipeline_state=s.pipeline_state.replace(clock=jnp.int32(41)))
     s = jax.jit(short.step)(s, jnp.asarray(HOVER_ACTION))
     assert float(s.done) == 1.0 and int(s.pipeline_state.t) == 0 and int(s.pipeline_state.clock) == 42
+
+
+def test_track_start_resets_hover_one_metre_behind_the_first_waypoint():
+    """``p_track_start``: that share of training resets starts as an evaluation track does
+    (``Track.resolved_start``): hovering at rest 1 m behind waypoint 0 along its x_T, facing it."""
+    cfg = EnvConfig(hdss=hdss.HDSSConfig(hdss_fraction=0.0), p_track_start=0.4)
+    env = AsterEnv(cfg)
+    ps = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 512)).pipeline_state
+    wp, rot = np.asarray(ps.wp_pos[:, 0]), np.asarray(ps.wp_rot[:, 0])
+    behind = np.linalg.norm(np.asarray(ps.sys.x_q) - wp, axis=1)
+    ts = np.nonzero(np.abs(behind - 1.0) < 1e-4)[0]
+    assert 0.33 < ts.size / 512 < 0.47, ts.size  # binomial(512, 0.4): sd 0.022
+    for j in ts[:64]:
+        track = tr.Track(name="t", pos=wp[j][None].astype(float), rot=rot[j][None].astype(float))
+        start, yaw = track.resolved_start()
+        np.testing.assert_allclose(ps.sys.x_q[j], start, atol=1e-5)
+        R = np.asarray(so3.quat_to_rot(ps.sys.quat[j]))
+        np.testing.assert_allclose(R, np.asarray(so3.rot_z(yaw)), atol=1e-5)
+        np.testing.assert_allclose(ps.sys.v_q[j], 0.0, atol=1e-7)
+        np.testing.assert_allclose(ps.sys.x_l[j], np.asarray(ps.sys.x_q[j]) - [0, 0, float(ps.params.l[j])], atol=1e-5)
+        assert not bool(ps.is_hdss[j])
+    inv = rot[ts, 2, 2] < 0  # first waypoints keep the sampler's share of inverted ones
+    assert 0.15 < inv.mean() < 0.45
+    with pytest.raises(ValueError, match="p_track_start"):
+        EnvConfig(p_track_start=1.5)

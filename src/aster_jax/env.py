@@ -180,6 +180,10 @@ class EnvConfig:
     eps_curriculum_steps: int = 0
     """steps PER ENVIRONMENT of the curriculum (the run's env-steps / num_envs); > 0 when
     ``eps_inverted_start`` is set."""
+    p_track_start: float = 0.0
+    """share of training resets that start as an evaluation track does (``tracks.Track``'s
+    default start): hovering 1 m behind the first waypoint along its x_T, at its height,
+    facing x_T, at rest (not in the paper, whose hover resets are at random positions; 0: off)."""
     transition_bank: Optional[str] = None
     """path of a ``.npz`` bank of trajectory-optimised transitions from an upright gate into an
     inverted one (``transitions.save_bank``; not in the paper; None: none)."""
@@ -290,6 +294,8 @@ def _validate(cfg: EnvConfig) -> None:
         if not isinstance(cfg.eps_curriculum_steps, (int, np.integer)) or isinstance(cfg.eps_curriculum_steps, bool) \
                 or not 0 < cfg.eps_curriculum_steps < 2 ** 31:
             fail("eps_curriculum_steps", "must be an integer number of steps per environment > 0")
+    if not number(cfg.p_track_start) or not 0.0 <= cfg.p_track_start <= 1.0:
+        fail("p_track_start", "must be a probability in [0, 1]")
     if not number(cfg.p_transition) or not 0.0 <= cfg.p_transition <= 1.0:
         fail("p_transition", "must be a probability in [0, 1]")
     if cfg.p_transition > 0.0 and cfg.transition_bank is None:
@@ -669,6 +675,13 @@ class AsterEnv(brax_base.Env):
             a_prev = seed.action
             is_hdss = jnp.asarray(use, bool)
             t_limit = jnp.asarray(self.episode_steps, jnp.int32)
+            if self.cfg.p_track_start > 0.0:  # static: an evaluation track's start, before p1
+                use_t = jax.random.uniform(jax.random.fold_in(k_seed, 0x57A7)) < self.cfg.p_track_start
+                t_sys, t_a = self._track_start(params, p1, r1, lo, hi)
+                pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(use_t, x, y), a, b)  # noqa: E731
+                sys, a_prev = pick(t_sys, sys), pick(t_a, a_prev)
+                wp_pos, wp_rot = pick(jnp.stack([p1, p2]), wp_pos), pick(jnp.stack([r1, r2]), wp_rot)
+                is_hdss = is_hdss & ~use_t
             if self._bank is not None:  # static: no bank code without one
                 use_b, b_sys, b_a, b_pos, b_rot = self._bank_start(jax.random.fold_in(k_seed, 0xBA4C))
                 pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(use_b, x, y), a, b)  # noqa: E731
@@ -682,6 +695,18 @@ class AsterEnv(brax_base.Env):
             clock=jnp.zeros((), jnp.int32), track=track,
         )
         return s, observation(self.cfg, s)
+
+    @staticmethod
+    def _track_start(params, wp_pos, wp_rot, lo, hi):
+        """Hover 1 m behind the waypoint along its horizontal x_T, facing it (``Track.resolved_start``
+        and the workspace clip of ``tracks.random_track``): ``(sys, prev_action)``."""
+        heading = wp_rot[:, 0].at[2].set(0.0)
+        n = jnp.linalg.norm(heading)
+        heading = jnp.where(n > 1e-6, heading / jnp.maximum(n, 1e-6), jnp.array([1.0, 0.0, 0.0]))
+        start = jnp.clip(wp_pos - heading, lo + 0.2, hi - 0.2)
+        quat = so3.rot_to_quat(so3.rot_z(jnp.arctan2(heading[1], heading[0])))
+        hover_a = dyn.command_to_action(params, dyn.hover_thrust(params), jnp.zeros(3))
+        return dyn.make_state(params, start, quat=quat), hover_a
 
     def _bank_start(self, key):
         """A state drawn uniformly along a banked transition before its traversal:
