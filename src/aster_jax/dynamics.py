@@ -220,6 +220,11 @@ def make_state(
     )
 
 
+def hover_action(params: DynamicsParams) -> jax.Array:
+    """(4,) the action that commands the hover thrust and zero body rates."""
+    return command_to_action(params, hover_thrust(params), jnp.zeros(3))
+
+
 def hover_state(params: DynamicsParams, x_q) -> SystemState:
     """Upright, at rest, payload straight below at distance ``l``, hover thrust."""
     return make_state(params, x_q)

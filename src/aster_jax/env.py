@@ -649,11 +649,11 @@ class AsterEnv(brax_base.Env):
             wp_rot = jnp.stack([track.rot[0], track.rot[j]])
             quat = so3.rot_to_quat(so3.rot_z(track.start_yaw))
             hover = dyn.make_state(params, track.start_pos, quat=quat)
-            hover_a = dyn.command_to_action(params, dyn.hover_thrust(params), jnp.zeros(3))
+            hover_a = dyn.hover_action(params)
             if self.cfg.hdss.hdss_fraction > 0.0:
                 seed = hdss.seed_state(k_seed, params, wp_pos[0], wp_rot[0], self.cfg.hdss, lo, hi)
                 use = jnp.asarray(track.start_hdss, bool)
-                sys = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), seed.state, hover)
+                sys = _select(use, seed.state, hover)
                 a_prev = jnp.where(use, seed.action, hover_a)
             else:  # a config without HDSS (hdss_fraction == 0) always starts from hover
                 use, sys, a_prev = jnp.zeros((), bool), hover, hover_a
@@ -678,15 +678,15 @@ class AsterEnv(brax_base.Env):
             if self.cfg.p_track_start > 0.0:  # static: an evaluation track's start, before p1
                 use_t = jax.random.uniform(jax.random.fold_in(k_seed, 0x57A7)) < self.cfg.p_track_start
                 t_sys, t_a = self._track_start(params, p1, r1, lo, hi)
-                pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(use_t, x, y), a, b)  # noqa: E731
-                sys, a_prev = pick(t_sys, sys), pick(t_a, a_prev)
-                wp_pos, wp_rot = pick(jnp.stack([p1, p2]), wp_pos), pick(jnp.stack([r1, r2]), wp_rot)
+                sys, a_prev = _select(use_t, t_sys, sys), _select(use_t, t_a, a_prev)
+                wp_pos = _select(use_t, jnp.stack([p1, p2]), wp_pos)
+                wp_rot = _select(use_t, jnp.stack([r1, r2]), wp_rot)
                 is_hdss = is_hdss & ~use_t
             if self._bank is not None:  # static: no bank code without one
                 use_b, b_sys, b_a, b_pos, b_rot = self._bank_start(jax.random.fold_in(k_seed, 0xBA4C))
-                pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(use_b, x, y), a, b)  # noqa: E731
-                sys, a_prev, params = pick(b_sys, sys), pick(b_a, a_prev), pick(self.nominal, params)
-                wp_pos, wp_rot = pick(b_pos, wp_pos), pick(b_rot, wp_rot)
+                sys, a_prev, params = _select(use_b, b_sys, sys), _select(use_b, b_a, a_prev), \
+                    _select(use_b, self.nominal, params)
+                wp_pos, wp_rot = _select(use_b, b_pos, wp_pos), _select(use_b, b_rot, wp_rot)
                 is_hdss = is_hdss & ~use_b
         s = AsterState(
             sys=sys, params=params, wp_pos=wp_pos.astype(jnp.float32), wp_rot=wp_rot.astype(jnp.float32),
@@ -705,8 +705,7 @@ class AsterEnv(brax_base.Env):
         heading = jnp.where(n > 1e-6, heading / jnp.maximum(n, 1e-6), jnp.array([1.0, 0.0, 0.0]))
         start = jnp.clip(wp_pos - heading, lo + 0.2, hi - 0.2)
         quat = so3.rot_to_quat(so3.rot_z(jnp.arctan2(heading[1], heading[0])))
-        hover_a = dyn.command_to_action(params, dyn.hover_thrust(params), jnp.zeros(3))
-        return dyn.make_state(params, start, quat=quat), hover_a
+        return dyn.make_state(params, start, quat=quat), dyn.hover_action(params)
 
     def _bank_start(self, key):
         """A state drawn uniformly along a banked transition before its traversal:
@@ -717,8 +716,7 @@ class AsterEnv(brax_base.Env):
         i = jax.random.randint(k_i, (), 0, bank.size)
         k = jax.random.randint(k_k, (), 0, bank.t_pass[i])
         sys = jax.tree_util.tree_map(lambda x: x[i, k], bank.states)
-        hover = dyn.command_to_action(self.nominal, dyn.hover_thrust(self.nominal), jnp.zeros(3))
-        a_prev = jnp.where(k > 0, bank.actions[i, jnp.maximum(k - 1, 0)], hover)  # k = 0: not the plan's first
+        a_prev = jnp.where(k > 0, bank.actions[i, jnp.maximum(k - 1, 0)], dyn.hover_action(self.nominal))  # k = 0: not the plan's first
         p2, r2 = tr.sample_next_waypoint(k_wp, bank.gate_pos[i], self.sampler)
         return use, sys, a_prev, jnp.stack([bank.gate_pos[i], p2]), jnp.stack([bank.gate_rot[i], r2])
 
@@ -728,6 +726,11 @@ class AsterEnv(brax_base.Env):
         key = jax.random.fold_in(jax.random.fold_in(rng, 0x5EED), n)
         p, r = tr.sample_next_waypoint(key, wp_pos[1], self.sampler)
         return jnp.stack([wp_pos[1], p]), jnp.stack([wp_rot[1], r])
+
+
+def _select(use, a, b):
+    """Pytree ``a`` where ``use`` (a scalar bool) else ``b``, leaf by leaf."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), a, b)
 
 
 # ----------------------------------------------------------------------------- brax training

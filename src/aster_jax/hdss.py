@@ -685,7 +685,7 @@ def hover_seed(key, params: DynamicsParams, workspace_lo, workspace_hi) -> SeedR
     lo = lo.at[2].add(params.l)
     x_q = jax.random.uniform(key, (3,), minval=lo, maxval=hi)
     state = dynamics.hover_state(params, x_q)
-    action = dynamics.command_to_action(params, dynamics.hover_thrust(params), jnp.zeros(3))
+    action = dynamics.hover_action(params)
     return SeedResult(state=state, action=action, feasible=jnp.array(True), is_hdss=jnp.array(False))
 
 

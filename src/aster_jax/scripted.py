@@ -37,7 +37,7 @@ def simulate(name: str, seconds: float, params: dyn.DynamicsParams | None = None
     params = dyn.DynamicsParams.nominal() if params is None else params
     s0 = initial_state(params, name)
     n = int(round(seconds / params.dt))
-    a_hover = dyn.command_to_action(params, dyn.hover_thrust(params), jnp.zeros(3))
+    a_hover = dyn.hover_action(params)
 
     @jax.jit
     def run(s):
