@@ -156,3 +156,52 @@ def test_two_devices_give_the_same_result_as_one():
     for a, b in zip(one["params"], two["params"]):
         np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(two["obs"], one["obs"], rtol=1e-3, atol=1e-4)
+
+
+def test_demo_loss_equals_hand_computation():
+    nets = make_networks(NetworkConfig(observation_size=5, action_size=2, hidden_sizes=(8,)))
+    params = nets.init(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (7, 5))
+    action = jax.random.uniform(jax.random.PRNGKey(2), (7, 2), minval=-1.0, maxval=1.0)
+    loc = np.asarray(nets.dist_params(params, obs))[:, :2]  # brax NormalTanh: [loc, scale]
+    want = np.mean(np.sum((np.tanh(loc) - np.asarray(action)) ** 2, axis=1))
+    assert float(ppo.demo_loss(nets, params, obs, action)) == pytest.approx(want, rel=1e-5)
+
+
+def _demo_run(coef, demos, iterations=12):
+    cfg, env = _point_mass(demo_coef=coef, total_env_steps=64 * 16 * iterations)
+    trainer = ppo.Trainer(cfg, env, demos=demos)
+    state, metrics = jax.jit(lambda k: trainer.run_pure(trainer.init(k), iterations))(jax.random.PRNGKey(5))
+    return trainer, state, metrics
+
+
+def test_demo_term_pulls_the_deterministic_action_to_the_demonstrations():
+    """With a behaviour-cloning weight the policy's action at the demonstrated observations
+    moves to the demonstrated (constant) action; without it PPO alone does not go there, and
+    ``demo_coef = 0`` with demonstrations is exactly plain PPO."""
+    _, env = _point_mass()
+    obs = jax.random.uniform(jax.random.PRNGKey(9), (512, env.observation_size), minval=-1.0, maxval=1.0)
+    target = jnp.array([0.6, -0.7])
+    demos = ppo.Demos(obs=obs, action=jnp.broadcast_to(target, (512, 2)))
+    err = {}
+    for coef in (0.0, 5.0):
+        trainer, state, metrics = _demo_run(coef, demos)
+        a = trainer.networks.deterministic_action(state.params, obs)
+        err[coef] = float(jnp.mean(jnp.linalg.norm(a - target, axis=1)))
+    assert err[5.0] < 0.15 < 0.5 < err[0.0], err
+    assert "loss/demo" in metrics and float(metrics["loss/demo"][-1]) < float(metrics["loss/demo"][0]) / 4
+    _, _, m_plain = _demo_run(0.0, None)
+    _, _, m_coef0 = _demo_run(0.0, demos)
+    for k in m_plain:
+        np.testing.assert_array_equal(m_plain[k], m_coef0[k])
+
+
+def test_demo_config_errors():
+    cfg, env = _point_mass(demo_coef=1.0)
+    with pytest.raises(ValueError, match="needs demonstrations"):
+        ppo.Trainer(cfg, env)
+    wrong = ppo.Demos(obs=jnp.zeros((4, env.observation_size + 1)), action=jnp.zeros((4, 2)))
+    with pytest.raises(ValueError, match="do not match the env"):
+        ppo.Trainer(cfg, env, demos=wrong)
+    with pytest.raises(ValueError, match="demo_coef"):
+        _point_mass(demo_coef=-1.0)

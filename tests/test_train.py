@@ -182,3 +182,9 @@ def test_print_config_stdout_is_pure_json():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["ppo"]["gamma"] == 0.98
+
+
+def test_demo_coef_without_a_bank_is_a_one_line_error(tmp_path):
+    with pytest.raises(T.TrainError, match="demo_coef > 0.*transition_bank"):
+        T.train(T.preset("smoke"), tmp_path / "run", overrides=["ppo.demo_coef=1.0"], progress=False,
+                tensorboard=False, cache_dir=CACHE)

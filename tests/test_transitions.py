@@ -132,3 +132,31 @@ def test_solve_and_check_find_a_transition_and_check_agrees_with_a_replay():
     assert np.linalg.norm(d) < 0.75 and np.dot(d, np.asarray(pb.gate_rot[:, 0])) > 0.0
     theta = float(so3.rotation_angle(pb.gate_rot.T @ so3.quat_to_rot(s.quat)))
     assert theta < math.radians(25.0)
+
+
+def test_demonstrations_are_the_banked_steps_as_the_env_observes_them(bank):
+    """One row per banked step before the traversal; the action is the plan's; the
+    observation equals the one a bank reset of the env gives in that state (all but the
+    freshly drawn waypoint after the gate, [3:6])."""
+    cfg = EnvConfig(hdss=hdss.HDSSConfig(hdss_fraction=0.0), transition_bank=str(BANK), p_transition=1.0)
+    env = AsterEnv(cfg)
+    obs, action = env.demonstrations(jax.random.PRNGKey(0))
+    t_pass = np.asarray(bank.t_pass)
+    assert obs.shape == (int(t_pass.sum()), 37) and action.shape == (int(t_pass.sum()), 4)
+    offset = np.concatenate([[0], np.cumsum(t_pass)[:-1]])
+    np.testing.assert_array_equal(action[offset[1] + 2], bank.actions[1, 2])
+    st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 64))
+    ps, reset_obs = st.pipeline_state, np.asarray(st.obs)
+    gates = np.asarray(bank.gate_pos)
+    cols = np.r_[0:3, 6:37]
+    for j in range(64):
+        i = int(np.argmin(np.linalg.norm(gates - np.asarray(ps.wp_pos[j, 0]), axis=1)))
+        k = int(np.argmin(np.linalg.norm(np.asarray(bank.states.x_q[i, : t_pass[i]]) - np.asarray(ps.sys.x_q[j]), axis=1)))
+        np.testing.assert_allclose(obs[offset[i] + k, cols], reset_obs[j, cols], atol=1e-5)
+        np.testing.assert_array_equal(action[offset[i] + k], bank.actions[i, k])
+    # the waypoint after the gate is the training sampler's: within 2 m horizontally, 0.5-3 m high
+    k_q = np.asarray(cfg.k_q)
+    after = obs[:, 3:6] * k_q - obs[:, 0:3] * k_q  # wp2 - wp1
+    assert np.all(np.abs(after[:, :2]) <= 2.0 + 1e-4)
+    with pytest.raises(ValueError, match="transition_bank"):
+        AsterEnv(EnvConfig()).demonstrations(jax.random.PRNGKey(0))

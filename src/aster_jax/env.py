@@ -720,6 +720,34 @@ class AsterEnv(brax_base.Env):
         p2, r2 = tr.sample_next_waypoint(k_wp, bank.gate_pos[i], self.sampler)
         return use, sys, a_prev, jnp.stack([bank.gate_pos[i], p2]), jnp.stack([bank.gate_rot[i], r2])
 
+    def demonstrations(self, key: jax.Array) -> tuple[np.ndarray, np.ndarray]:
+        """Behaviour-cloning pairs from ``EnvConfig.transition_bank``: for every banked
+        transition and every step before its traversal, the observation the env would give
+        in that state (``_bank_start``'s: the inverted gate current, a freshly sampled
+        waypoint after it, the plan's previous action or hover at step 0) and the plan's
+        action there. Returns ``(obs (D, 37), action (D, 4))`` as numpy, ``D = sum(t_pass)``."""
+        if self.cfg.transition_bank is None:
+            raise ValueError("demonstrations need EnvConfig.transition_bank (a .npz from transitions.save_bank)")
+        bank = self._bank if self._bank is not None else transitions.load_bank(self.cfg.transition_bank)
+        n, m = bank.actions.shape[:2]
+        hover = dyn.hover_action(self.nominal)
+        prev = jnp.concatenate([jnp.broadcast_to(hover, (n, 1, 4)), bank.actions[:, :-1]], axis=1)
+        keys = jax.random.split(key, n * m).reshape(n, m, -1)
+
+        def one(sys, a_prev, gate_pos, gate_rot, k):
+            p2, r2 = tr.sample_next_waypoint(k, gate_pos, self.sampler)
+            s = AsterState(sys=sys, params=self.nominal, wp_pos=jnp.stack([gate_pos, p2]),
+                           wp_rot=jnp.stack([gate_rot, r2]), n_traversed=jnp.zeros((), jnp.int32),
+                           prev_action=jnp.clip(a_prev, -1.0, 1.0), t=jnp.zeros((), jnp.int32),
+                           t_limit=jnp.asarray(self.episode_steps, jnp.int32), rng=k,
+                           is_hdss=jnp.zeros((), bool), clock=jnp.zeros((), jnp.int32))
+            return observation(self.cfg, s)
+
+        per_step = jax.vmap(one, in_axes=(0, 0, None, None, 0))
+        obs = jax.jit(jax.vmap(per_step))(bank.states, prev, bank.gate_pos, bank.gate_rot, keys)
+        keep = np.arange(m)[None, :] < np.asarray(bank.t_pass)[:, None]
+        return np.asarray(obs)[keep], np.asarray(bank.actions)[keep]
+
     def _resample_queue(self, operand):
         """Training queue after a traversal: [next, a fresh waypoint after next]."""
         rng, n, wp_pos, wp_rot = operand

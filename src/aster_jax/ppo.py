@@ -13,6 +13,12 @@ Usage::
     state = trainer.init(key)
     state, metrics = trainer.run(state, n)               # n iterations per compiled call
 
+Optional behaviour cloning: with ``PPOConfig.demo_coef > 0`` and ``Trainer(..., demos=Demos(obs,
+action))``, every minibatch adds ``demo_coef * demo_loss`` on ``demo_batch`` demonstrated pairs
+drawn with replacement (the squared distance between the deterministic action and the
+demonstrated one). The demonstrations are plain arrays; where they come from is the caller's
+business (``train.py`` asks the env, e.g. ``AsterEnv.demonstrations``).
+
 Env contract (docs/CONTRACTS.md): unbatched brax ``Env``; ``step`` auto-resets; on the step
 where an episode ends ``done == 1``, ``info["truncation"] == 1`` iff it ended by the time
 limit, ``info["final_obs"]`` is the observation reached before the reset. GAE bootstraps
@@ -65,6 +71,8 @@ class PPOConfig:
     entropy_coef: float = 1e-3  # entropy of the pre-tanh Gaussian
     reward_scaling: float = 1.0  # rewards are multiplied by this in GAE
     normalize_advantage: bool = True  # per minibatch
+    demo_coef: float = 0.0  # weight of the behaviour-cloning term on ``Demos`` (0: plain PPO)
+    demo_batch: int = 256  # demonstrations drawn (with replacement) per minibatch
     network: NetworkConfig = NetworkConfig()
 
     def __post_init__(self):
@@ -76,6 +84,9 @@ class PPOConfig:
                              f"divisible by num_minibatches = {self.num_minibatches}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError("gamma and gae_lambda must lie in [0, 1]")
+        if not self.demo_coef >= 0.0 or int(self.demo_batch) <= 0:
+            raise ValueError(f"demo_coef must be >= 0 and demo_batch positive, got {self.demo_coef}, "
+                             f"{self.demo_batch}")
 
     @property
     def steps_per_iteration(self) -> int:
@@ -109,6 +120,19 @@ class Batch:
     log_prob: jax.Array  # (...)
     advantage: jax.Array  # (...)
     target: jax.Array  # (...) value target (advantage + value)
+
+
+@struct.dataclass
+class Demos:
+    """Demonstrated (observation, action) pairs for the optional behaviour-cloning term
+    (``PPOConfig.demo_coef``); fixed for the whole run."""
+
+    obs: jax.Array  # (D, obs_size) raw observations, as the env returns them
+    action: jax.Array  # (D, act_size) the demonstrated actions, in [-1, 1]
+
+    @property
+    def size(self) -> int:
+        return int(self.obs.shape[0])
 
 
 @struct.dataclass
@@ -183,6 +207,14 @@ def ppo_loss(networks: Networks, params: PolicyParams, batch: Batch, config: PPO
     return loss, metrics
 
 
+def demo_loss(networks: Networks, params: PolicyParams, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """Behaviour cloning: mean over the rows of ``|tanh(mean(obs)) - action|^2``, the squared
+    distance between the deterministic action (what evaluation flies) and the demonstrated
+    one. ``obs (n, obs_size)``, ``action (n, act_size)``."""
+    d = networks.deterministic_action(params, obs) - action
+    return jnp.mean(jnp.sum(d * d, axis=-1))
+
+
 # ----------------------------------------------------------------------------- trainer
 def _weights(params: PolicyParams) -> dict:
     """The trained part of the parameters (the observation statistics are not)."""
@@ -202,7 +234,7 @@ def data_mesh(devices=None) -> Mesh:
 class Trainer:
     """Builds the compiled PPO program for one config and env (see module docstring)."""
 
-    def __init__(self, config: PPOConfig, env: Env, mesh: Mesh | None = None):
+    def __init__(self, config: PPOConfig, env: Env, mesh: Mesh | None = None, demos: Demos | None = None):
         if env.observation_size != config.network.observation_size or env.action_size != config.network.action_size:
             config = dataclasses.replace(config, network=dataclasses.replace(
                 config.network, observation_size=int(env.observation_size), action_size=int(env.action_size)))
@@ -210,9 +242,18 @@ class Trainer:
             raise ValueError(f"num_envs = {config.num_envs} must be divisible by the {mesh.size} devices")
         if mesh is not None and (config.steps_per_iteration // config.num_minibatches) % mesh.size:
             raise ValueError("the minibatch size must be divisible by the number of devices")
+        if config.demo_coef > 0.0:
+            if demos is None or demos.size == 0:
+                raise ValueError("ppo.demo_coef > 0 needs demonstrations (Trainer(..., demos=Demos(...)))")
+            if demos.obs.shape[1:] != (config.network.observation_size,) or \
+                    demos.action.shape != (demos.size, config.network.action_size):
+                raise ValueError(f"demonstrations of shapes {demos.obs.shape}, {demos.action.shape} do not "
+                                 f"match the env ({config.network.observation_size} observations, "
+                                 f"{config.network.action_size} actions)")
         self.config = config
         self.env = env
         self.mesh = mesh
+        self.demos = demos if config.demo_coef > 0.0 else None
         self.networks = make_networks(config.network)
         self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm),
                                      optax.adam(config.learning_rate, eps=1e-5))
@@ -300,24 +341,40 @@ class Trainer:
                       advantage=advantage, target=target)
         n = cfg.steps_per_iteration
         batch = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), batch)
-        grad_fn = jax.grad(lambda w, b: ppo_loss(nets, _with_weights(params, w), b, cfg), has_aux=True)
+        demos = self.demos
 
-        def minibatch_step(carry, minibatch: Batch):
+        def loss_fn(w, b, demo_idx):
+            p = _with_weights(params, w)
+            loss, metrics = ppo_loss(nets, p, b, cfg)
+            if demos is not None:
+                bc = demo_loss(nets, p, demos.obs[demo_idx], demos.action[demo_idx])
+                loss = loss + cfg.demo_coef * bc
+                metrics.update({"loss/demo": bc, "loss/total": loss})
+            return loss, metrics
+
+        grad_fn = jax.grad(loss_fn, has_aux=True)
+        shape = (cfg.num_epochs, cfg.num_minibatches)
+        demo_idx = (jax.random.randint(jax.random.fold_in(key, 0xDE30), shape + (cfg.demo_batch,), 0, demos.size)
+                    if demos is not None else jnp.zeros(shape + (1,), jnp.int32))
+
+        def minibatch_step(carry, xs):
+            minibatch, idx = xs
             weights, opt_state = carry
-            grads, metrics = grad_fn(weights, minibatch)
+            grads, metrics = grad_fn(weights, minibatch, idx)
             metrics["loss/grad_norm"] = optax.tree.norm(grads)
             updates, opt_state = self.optimizer.update(grads, opt_state, weights)
             return (optax.apply_updates(weights, updates), opt_state), metrics
 
-        def epoch_step(carry, key_perm):
-            perm = jax.random.permutation(key_perm, n)
+        def epoch_step(carry, xs):
+            key_epoch, idx = xs
+            perm = jax.random.permutation(key_epoch, n)
             minibatches = jax.tree_util.tree_map(
                 lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]), batch)
             minibatches = self._constrain(minibatches, 1)
-            return jax.lax.scan(minibatch_step, carry, minibatches)
+            return jax.lax.scan(minibatch_step, carry, (minibatches, idx))
 
         (weights, opt_state), metrics = jax.lax.scan(epoch_step, (_weights(params), opt_state),
-                                                     jax.random.split(key, cfg.num_epochs))
+                                                     (jax.random.split(key, cfg.num_epochs), demo_idx))
         return _with_weights(params, weights), opt_state, jax.tree_util.tree_map(jnp.mean, metrics)
 
     def iteration_step(self, state: TrainState, _=None) -> tuple[TrainState, dict[str, jax.Array]]:

@@ -664,7 +664,7 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
         if (run_dir / "config.json").exists() or _checkpoint_steps(run_dir / "checkpoints"):
             raise TrainError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
     env = config.make_env()
-    trainer = ppo.Trainer(config.ppo, env, mesh=ppo.data_mesh())
+    trainer = ppo.Trainer(config.ppo, env, mesh=ppo.data_mesh(), demos=_demonstrations(config, env))
     cfg = trainer.config
     spi, total_it = cfg.steps_per_iteration, cfg.num_iterations
 
@@ -767,6 +767,20 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
     it = int(state.iteration)
     return RunResult(run_dir=run_dir, iterations=it, env_steps=it * spi, compile_s=compile_s, train_s=train_s,
                      steps_this_run=(it - start_it) * spi, interrupted=interrupted, last_metrics=last)
+
+
+def _demonstrations(config: TrainConfig, env: Env) -> ppo.Demos | None:
+    """The env's behaviour-cloning pairs when ``ppo.demo_coef > 0`` (drawn from the run's
+    seed, so a resumed run gets the same ones); None otherwise."""
+    if config.ppo.demo_coef <= 0.0:
+        return None
+    if not hasattr(env, "demonstrations"):
+        raise TrainError(f"ppo.demo_coef > 0: task {config.task!r} has no demonstrations")
+    try:
+        obs, action = env.demonstrations(jax.random.fold_in(jax.random.PRNGKey(config.seed), 0xDE30))
+    except ValueError as e:
+        raise TrainError(f"ppo.demo_coef > 0: {_one_line(e)}") from None
+    return ppo.Demos(obs=jnp.asarray(obs, jnp.float32), action=jnp.asarray(action, jnp.float32))
 
 
 def _get(config, path: str):
