@@ -6,6 +6,14 @@
 Writes the bank (.npz, for ``--set env.transition_bank=... --set env.p_transition=...``) and
 ``<out>.json`` with the command, the counts, the time and the distribution of the traversal
 step, and prints progress per batch.
+
+Inverted first gates from an evaluation track's hover start (``ProblemConfig(start="hover")``,
+the multi-start optimiser of benchmarks/first_gate_feasibility.py), merged with the bank
+above into one file::
+
+    .venv/bin/python benchmarks/build_transition_bank.py --start hover --multi-start \
+        --n-steps 180 --t-gate 45 60 75 90 --iterations 1000 --batches 4 --batch 32 \
+        --out results/transitions/bank_hover.npz --merge-with results/transitions/bank.npz
 """
 
 from __future__ import annotations
@@ -30,16 +38,28 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--iterations", type=int, default=transitions.ProblemConfig.iterations)
+    p.add_argument("--start", choices=("gate", "hover"), default="gate",
+                   help="problems at an upright gate (default) or from an evaluation track's hover start")
+    p.add_argument("--multi-start", action="store_true", help="also try two body-rate pushes as initial actions")
+    p.add_argument("--n-steps", type=int, default=transitions.ProblemConfig.n_steps)
+    p.add_argument("--t-gate", type=int, nargs="+", default=list(transitions.ProblemConfig.t_gate))
     p.add_argument("--out", default="results/transitions/bank.npz")
+    p.add_argument("--merge-with", help="also write <out>_merged.npz: this bank followed by the new one")
     args = p.parse_args(argv)
     enable_compilation_cache()
-    cfg = transitions.ProblemConfig(iterations=args.iterations)
+    cfg = transitions.ProblemConfig(iterations=args.iterations, start=args.start, multi_start=args.multi_start,
+                                    n_steps=args.n_steps, t_gate=tuple(args.t_gate))
     bank, stats = transitions.build_bank(jax.random.PRNGKey(args.seed), args.batches, args.batch, cfg=cfg)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     transitions.save_bank(out, bank)
     command = " ".join(shlex.quote(a) for a in [sys.executable.split("/")[-1], *sys.argv])
     summary = summarize(bank, stats, cfg, command)
+    if args.merge_with:
+        merged = transitions.merge_banks(transitions.load_bank(args.merge_with), bank)
+        path = out.with_name(out.stem + "_merged.npz")
+        transitions.save_bank(path, merged)
+        summary["merged"] = {"path": str(path), "with": args.merge_with, "transitions": merged.size}
     out.with_suffix(".json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
 

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from sampler_feasibility import STAGE2, initial_actions  # noqa: E402
+from sampler_feasibility import STAGE2  # noqa: E402
 
 from aster_jax import dynamics as dyn  # noqa: E402
 from aster_jax import evaluate, so3  # noqa: E402
@@ -64,7 +64,7 @@ def main(argv=None):
             return T.check(params, p_, u, cfg)[0]
 
         ts = jnp.asarray(cfg.t_gate, jnp.float32)
-        return jnp.any(jax.vmap(lambda u0: jax.vmap(lambda t: attempt(u0, t))(ts))(initial_actions(params, pb, cfg.n_steps)))
+        return jnp.any(jax.vmap(lambda u0: jax.vmap(lambda t: attempt(u0, t))(ts))(T.initial_actions(pb, cfg.n_steps)))
 
     t0, ok = time.perf_counter(), []
     for a in range(0, len(tracks), args.chunk):

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from aster_jax import so3, transitions as T, tracks as tr
+from aster_jax import transitions as T, tracks as tr
 from aster_jax.dynamics import DynamicsParams
 from aster_jax.env import EnvConfig
 from aster_jax.train import enable_compilation_cache
@@ -50,24 +50,6 @@ def problems(seed: int, n: int, batch: int, params, sp, cfg):
         keys = jax.random.split(jax.random.fold_in(key, b), batch)
         out.append(jax.vmap(lambda k: T.sample_problem(k, params, sp, cfg))(keys))
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:n], *out)
-
-
-def initial_actions(params, pb: T.Problem, n_steps: int, push_steps: int = 25, rate: float = 0.5):
-    """(3, n_steps, 4) pre-tanh starts: hover; push the thrust axis toward / away from the
-    inverted gate's horizontal direction for ``push_steps`` at ``rate`` of omega_max."""
-    hover = jnp.zeros((n_steps, 4)).at[:, 0].set(T._HOVER_U)
-    R = so3.quat_to_rot(pb.state.quat)
-    d = pb.gate_pos - pb.state.x_q
-    d = d.at[2].set(0.0)
-    d = d / jnp.maximum(jnp.linalg.norm(d), 1e-6)
-    axis_w = jnp.cross(R[:, 2], d)  # rotating z_B about this tips it toward d
-    axis_b = R.T @ axis_w
-    axis_b = axis_b / jnp.maximum(jnp.linalg.norm(axis_b), 1e-6)
-    push = jnp.arctanh(jnp.clip(rate * axis_b, -0.99, 0.99))
-    steps = (jnp.arange(n_steps) < push_steps)[:, None]
-    toward = hover.at[:, 1:].set(jnp.where(steps, push, 0.0))
-    away = hover.at[:, 1:].set(jnp.where(steps, -push, 0.0))
-    return jnp.stack([hover, toward, away])
 
 
 def main(argv=None):
@@ -97,7 +79,7 @@ def main(argv=None):
 
     @jax.jit
     def stage2(pb):
-        inits = initial_actions(params, pb, cfg2.n_steps)
+        inits = T.initial_actions(pb, cfg2.n_steps)
         ts = jnp.asarray(cfg2.t_gate, jnp.float32)
         ok = jax.vmap(lambda u0: jax.vmap(lambda t: attempt(cfg2, pb, t, u0))(ts))(inits)  # (3, n_t)
         return jnp.any(ok), jnp.any(ok, axis=1)

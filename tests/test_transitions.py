@@ -160,3 +160,55 @@ def test_demonstrations_are_the_banked_steps_as_the_env_observes_them(bank):
     assert np.all(np.abs(after[:, :2]) <= 2.0 + 1e-4)
     with pytest.raises(ValueError, match="transition_bank"):
         AsterEnv(EnvConfig()).demonstrations(jax.random.PRNGKey(0))
+
+
+def test_hover_problems_start_as_an_evaluation_track_does():
+    """``ProblemConfig(start="hover")``: an inverted gate from the training sampler and the
+    system hovering 1 m behind it along its horizontal x_T, facing it, at rest: what
+    ``tracks.Track.resolved_start`` gives a one-gate track there."""
+    cfg = transitions.ProblemConfig(start="hover")
+    pbs = jax.vmap(lambda k: transitions.sample_problem(k, P, tr.SamplerParams(), cfg))(
+        jax.random.split(jax.random.PRNGKey(2), 8))
+    for i in range(8):
+        gate, rot = np.asarray(pbs.gate_pos[i], np.float64), np.asarray(pbs.gate_rot[i], np.float64)
+        assert rot[2, 2] < -0.99  # inverted: z_T points down
+        track = tr.Track(name="one", pos=gate[None], rot=rot[None])
+        start, yaw = track.resolved_start()
+        np.testing.assert_allclose(pbs.state.x_q[i], start, atol=1e-5)
+        np.testing.assert_allclose(so3.quat_to_rot(pbs.state.quat[i]), so3.rot_z(yaw), atol=1e-5)
+        assert float(jnp.linalg.norm(pbs.state.v_q[i])) == 0.0
+        assert float(pbs.t_gate[i]) in cfg.t_gate
+    with pytest.raises(ValueError, match="start"):
+        transitions.ProblemConfig(start="air")
+
+
+def test_initial_actions_push_the_thrust_axis_toward_and_away_from_the_gate():
+    cfg = transitions.ProblemConfig(start="hover")
+    pb = transitions.sample_problem(jax.random.PRNGKey(0), P, tr.SamplerParams(), cfg)
+    u0 = transitions.initial_actions(pb, 30)
+    assert u0.shape == (3, 30, 4)
+    np.testing.assert_allclose(np.tanh(u0[:, :, 0]), 2.0 / 3.5 - 1.0, atol=1e-6)  # hover collective
+    np.testing.assert_array_equal(u0[0, :, 1:], 0.0)
+    np.testing.assert_allclose(u0[1, :25, 1:], -u0[2, :25, 1:])
+    np.testing.assert_array_equal(u0[1:, 25:, 1:], 0.0)
+    # a body rate along the pushed axis tips z_B toward the gate: d z_B / dt = R (w x e_z)
+    R = np.asarray(so3.quat_to_rot(pb.state.quat))
+    w = np.tanh(np.asarray(u0[1, 0, 1:]))
+    dz = R @ np.cross(w, [0.0, 0.0, 1.0])
+    d = np.asarray(pb.gate_pos - pb.state.x_q)
+    assert dz[:2] @ d[:2] > 0.0
+
+
+def test_merge_banks_keeps_every_transition_and_its_steps(bank):
+    short = transitions.TransitionBank(
+        states=jax.tree_util.tree_map(lambda x: x[:3, :40], bank.states), actions=bank.actions[:3, :40],
+        t_pass=jnp.minimum(bank.t_pass[:3], 39), gate_pos=bank.gate_pos[:3], gate_rot=bank.gate_rot[:3])
+    merged = transitions.merge_banks(bank, short)
+    n, m = bank.actions.shape[:2]
+    assert merged.size == n + 3 and merged.actions.shape == (n + 3, m, 4)
+    np.testing.assert_array_equal(merged.actions[:n], bank.actions)
+    np.testing.assert_array_equal(merged.actions[n:, :40], short.actions)
+    np.testing.assert_array_equal(merged.actions[n:, 40:], np.repeat(np.asarray(short.actions[:, -1:]), m - 40, 1))
+    np.testing.assert_array_equal(merged.states.x_q[n:, :40], short.states.x_q)
+    np.testing.assert_array_equal(merged.t_pass[n:], short.t_pass)
+    np.testing.assert_array_equal(merged.gate_rot[n:], short.gate_rot)

@@ -455,6 +455,17 @@ def attitude_potential(cfg: EnvConfig, x_q, rot_B, wp_pos, wp_rot) -> jax.Array:
     return cfg.shaping_attitude * (1.0 - theta / math.pi) * jnp.exp(-dist / cfg.shaping_sigma)
 
 
+def track_start(params: DynamicsParams, wp_pos, wp_rot, lo, hi):
+    """Hover 1 m behind the waypoint along its horizontal x_T, facing it (``Track.resolved_start``
+    and the workspace clip of ``tracks.random_track``, in JAX): ``(sys, prev_action)``."""
+    heading = wp_rot[:, 0].at[2].set(0.0)
+    n = jnp.linalg.norm(heading)
+    heading = jnp.where(n > 1e-6, heading / jnp.maximum(n, 1e-6), jnp.array([1.0, 0.0, 0.0]))
+    start = jnp.clip(wp_pos - heading, lo + 0.2, hi - 0.2)
+    quat = so3.rot_to_quat(so3.rot_z(jnp.arctan2(heading[1], heading[0])))
+    return dyn.make_state(params, start, quat=quat), dyn.hover_action(params)
+
+
 def _finite(sys: SystemState) -> jax.Array:
     leaves = (sys.x_q, sys.v_q, sys.quat, sys.omega, sys.x_l, sys.v_l, sys.thrust)
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
@@ -677,7 +688,7 @@ class AsterEnv(brax_base.Env):
             t_limit = jnp.asarray(self.episode_steps, jnp.int32)
             if self.cfg.p_track_start > 0.0:  # static: an evaluation track's start, before p1
                 use_t = jax.random.uniform(jax.random.fold_in(k_seed, 0x57A7)) < self.cfg.p_track_start
-                t_sys, t_a = self._track_start(params, p1, r1, lo, hi)
+                t_sys, t_a = track_start(params, p1, r1, lo, hi)
                 sys, a_prev = _select(use_t, t_sys, sys), _select(use_t, t_a, a_prev)
                 wp_pos = _select(use_t, jnp.stack([p1, p2]), wp_pos)
                 wp_rot = _select(use_t, jnp.stack([r1, r2]), wp_rot)
@@ -695,17 +706,6 @@ class AsterEnv(brax_base.Env):
             clock=jnp.zeros((), jnp.int32), track=track,
         )
         return s, observation(self.cfg, s)
-
-    @staticmethod
-    def _track_start(params, wp_pos, wp_rot, lo, hi):
-        """Hover 1 m behind the waypoint along its horizontal x_T, facing it (``Track.resolved_start``
-        and the workspace clip of ``tracks.random_track``): ``(sys, prev_action)``."""
-        heading = wp_rot[:, 0].at[2].set(0.0)
-        n = jnp.linalg.norm(heading)
-        heading = jnp.where(n > 1e-6, heading / jnp.maximum(n, 1e-6), jnp.array([1.0, 0.0, 0.0]))
-        start = jnp.clip(wp_pos - heading, lo + 0.2, hi - 0.2)
-        quat = so3.rot_to_quat(so3.rot_z(jnp.arctan2(heading[1], heading[0])))
-        return dyn.make_state(params, start, quat=quat), dyn.hover_action(params)
 
     def _bank_start(self, key):
         """A state drawn uniformly along a banked transition before its traversal:

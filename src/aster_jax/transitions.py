@@ -78,6 +78,12 @@ class ProblemConfig:
     eps_theta: float = 25.0  # deg, traversal attitude tolerance (EnvConfig.eps_theta)
     workspace_lo: tuple = (-8.0, -8.0, 0.1)
     workspace_hi: tuple = (8.0, 8.0, 8.0)
+    start: str = "gate"  # "gate": at an upright gate, moving; "hover": an evaluation track's start
+    multi_start: bool = False  # build_bank: also try the two body-rate pushes of ``initial_actions``
+
+    def __post_init__(self):
+        if self.start not in ("gate", "hover"):
+            raise ValueError(f"ProblemConfig.start must be 'gate' or 'hover', got {self.start!r}")
 
 
 @struct.dataclass
@@ -103,10 +109,19 @@ class TransitionBank:
 
 
 def sample_problem(key: jax.Array, params: DynamicsParams, sp: tr.SamplerParams, cfg: ProblemConfig) -> Problem:
-    """An upright gate from the training sampler, the inverted gate after it, and the system
-    at the upright gate (speed ``cfg.speed`` along its x_T, tilted up to ``tilt_max_deg``,
-    payload hanging below, moving with it)."""
+    """``cfg.start == "gate"``: an upright gate from the training sampler, the inverted gate
+    after it, and the system at the upright gate (speed ``cfg.speed`` along its x_T, tilted up
+    to ``tilt_max_deg``, payload hanging below, moving with it). ``"hover"``: an inverted
+    first waypoint from the training sampler and the system hovering where an evaluation
+    track starts (``env.track_start``: 1 m behind it along its horizontal x_T, facing it)."""
     k1, k2, k3, k4, k5 = jax.random.split(key, 5)
+    if cfg.start == "hover":  # static
+        from aster_jax.env import track_start  # env imports this module
+
+        p2, r2 = tr.sample_first_waypoint(k2, sp.replace(p_inverted=1.0))
+        state, _ = track_start(params, p2, r2, jnp.asarray(cfg.workspace_lo), jnp.asarray(cfg.workspace_hi))
+        t_gate = jnp.asarray(cfg.t_gate, jnp.float32)[jax.random.randint(k5, (), 0, len(cfg.t_gate))]
+        return Problem(state=state, gate_pos=p2, gate_rot=r2, prev_pos=state.x_q, t_gate=t_gate)
     p1, r1 = tr.sample_first_waypoint(k1, sp.replace(p_inverted=0.0))
     p2, r2 = tr.sample_next_waypoint(k2, p1, sp.replace(p_inverted=1.0))
     speed = jax.random.uniform(k3, minval=cfg.speed[0], maxval=cfg.speed[1])
@@ -147,6 +162,25 @@ def _cost(u, params, pb: Problem, cfg: ProblemConfig):
 
 
 _HOVER_U = math.atanh(2.0 / 3.5 - 1.0)  # pre-tanh collective of the hover thrust, nominal vehicle
+
+
+def initial_actions(pb: Problem, n_steps: int, push_steps: int = 25, rate: float = 0.5) -> jax.Array:
+    """``(3, n_steps, 4)`` pre-tanh starts for ``solve``: hover; and a push of the thrust
+    axis toward / away from the inverted gate's horizontal direction for ``push_steps`` at
+    ``rate`` of omega_max (the multi-start of benchmarks/sampler_feasibility.py)."""
+    hover = jnp.zeros((n_steps, 4)).at[:, 0].set(_HOVER_U)
+    R = so3.quat_to_rot(pb.state.quat)
+    d = pb.gate_pos - pb.state.x_q
+    d = d.at[2].set(0.0)
+    d = d / jnp.maximum(jnp.linalg.norm(d), 1e-6)
+    axis_w = jnp.cross(R[:, 2], d)  # rotating z_B about this tips it toward d
+    axis_b = R.T @ axis_w
+    axis_b = axis_b / jnp.maximum(jnp.linalg.norm(axis_b), 1e-6)
+    push = jnp.arctanh(jnp.clip(rate * axis_b, -0.99, 0.99))
+    steps = (jnp.arange(n_steps) < push_steps)[:, None]
+    toward = hover.at[:, 1:].set(jnp.where(steps, push, 0.0))
+    away = hover.at[:, 1:].set(jnp.where(steps, -push, 0.0))
+    return jnp.stack([hover, toward, away])
 
 
 def solve(params: DynamicsParams, pb: Problem, cfg: ProblemConfig = ProblemConfig(), u0=None):
@@ -202,19 +236,24 @@ def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optiona
 
     @jax.jit
     def run(keys):
-        """Every problem is solved once per target step in ``cfg.t_gate``; the first that
+        """Every problem is solved once per target step in ``cfg.t_gate`` (and, with
+        ``cfg.multi_start``, per initial sequence of ``initial_actions``); the first that
         passes is kept."""
         pbs = jax.vmap(lambda k: sample_problem(k, params, sp, cfg))(keys)
         tg = jnp.asarray(cfg.t_gate, jnp.float32)
 
         def one(pb):
-            def per_t(t):
+            u0s = initial_actions(pb, cfg.n_steps)[: 3 if cfg.multi_start else 1]
+
+            def per_t(t, u0):
                 p = pb.replace(t_gate=t)
-                u, loss = solve(params, p, cfg)
+                u, loss = solve(params, p, cfg, u0)
                 passed, t_pass, states = check(params, p, u, cfg)
                 return jnp.tanh(u), loss, passed, t_pass, states
 
-            a, loss, passed, t_pass, states = jax.vmap(per_t)(tg)
+            # every (initial sequence, target step) pair, flattened
+            ts, us = jnp.repeat(tg, u0s.shape[0]), jnp.tile(u0s, (tg.shape[0], 1, 1))
+            a, loss, passed, t_pass, states = jax.vmap(per_t)(ts, us)
             j = jnp.argmax(passed)
             pick = lambda x: x[j]  # noqa: E731
             return (pick(a), pick(loss), jnp.any(passed), pick(t_pass),
@@ -243,6 +282,21 @@ def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optiona
                           gate_pos=cat(*[k[3] for k in kept]), gate_rot=cat(*[k[4] for k in kept]))
     stats = {"problems": n_seen, "banked": bank.size, "seconds": time.perf_counter() - t0}
     return bank, stats
+
+
+def merge_banks(*banks: TransitionBank) -> TransitionBank:
+    """One bank holding every transition of ``banks``; shorter ones are padded at the end
+    (past their ``t_pass``, where nothing reads them) by repeating their last stored step."""
+    m = max(int(b.actions.shape[1]) for b in banks)
+
+    def pad(x):
+        x = np.asarray(x)
+        return np.concatenate([x, np.repeat(x[:, -1:], m - x.shape[1], axis=1)], axis=1)
+
+    states = jax.tree_util.tree_map(lambda *xs: np.concatenate([pad(x) for x in xs]), *[b.states for b in banks])
+    cat = lambda f: np.concatenate([np.asarray(getattr(b, f)) for b in banks])  # noqa: E731
+    return TransitionBank(states=states, actions=np.concatenate([pad(b.actions) for b in banks]),
+                          t_pass=cat("t_pass"), gate_pos=cat("gate_pos"), gate_rot=cat("gate_rot"))
 
 
 _STATE_FIELDS = ("x_q", "v_q", "quat", "omega", "thrust", "x_l", "v_l", "taut", "tension")
