@@ -183,17 +183,18 @@ def test_demo_term_pulls_the_deterministic_action_to_the_demonstrations():
     obs = jax.random.uniform(jax.random.PRNGKey(9), (512, env.observation_size), minval=-1.0, maxval=1.0)
     target = jnp.array([0.6, -0.7])
     demos = ppo.Demos(obs=obs, action=jnp.broadcast_to(target, (512, 2)))
-    err = {}
+    err, metrics = {}, {}
     for coef in (0.0, 5.0):
-        trainer, state, metrics = _demo_run(coef, demos)
+        trainer, state, metrics[coef] = _demo_run(coef, demos)
         a = trainer.networks.deterministic_action(state.params, obs)
         err[coef] = float(jnp.mean(jnp.linalg.norm(a - target, axis=1)))
     assert err[5.0] < 0.15 < 0.5 < err[0.0], err
-    assert "loss/demo" in metrics and float(metrics["loss/demo"][-1]) < float(metrics["loss/demo"][0]) / 4
+    bc = metrics[5.0]["loss/demo"]
+    assert float(bc[-1]) < float(bc[0]) / 4
     _, _, m_plain = _demo_run(0.0, None)
-    _, _, m_coef0 = _demo_run(0.0, demos)
+    assert "loss/demo" not in metrics[0.0]
     for k in m_plain:
-        np.testing.assert_array_equal(m_plain[k], m_coef0[k])
+        np.testing.assert_array_equal(m_plain[k], metrics[0.0][k])
 
 
 def test_demo_config_errors():
