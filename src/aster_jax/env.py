@@ -715,10 +715,15 @@ class AsterEnv(brax_base.Env):
         use = jax.random.uniform(k_use) < self.cfg.p_transition
         i = jax.random.randint(k_i, (), 0, bank.size)
         k = jax.random.randint(k_k, (), 0, bank.t_pass[i])
+        return (use, *self._bank_entry(bank, i, k, k_wp))
+
+    def _bank_entry(self, bank, i, k, key):
+        """Banked transition ``i`` at step ``k``: ``(sys, prev_action, wp_pos, wp_rot)`` with
+        the inverted gate current and a waypoint after it drawn with ``key``."""
         sys = jax.tree_util.tree_map(lambda x: x[i, k], bank.states)
         a_prev = jnp.where(k > 0, bank.actions[i, jnp.maximum(k - 1, 0)], dyn.hover_action(self.nominal))  # k = 0: not the plan's first
-        p2, r2 = tr.sample_next_waypoint(k_wp, bank.gate_pos[i], self.sampler)
-        return use, sys, a_prev, jnp.stack([bank.gate_pos[i], p2]), jnp.stack([bank.gate_rot[i], r2])
+        p2, r2 = tr.sample_next_waypoint(key, bank.gate_pos[i], self.sampler)
+        return sys, a_prev, jnp.stack([bank.gate_pos[i], p2]), jnp.stack([bank.gate_rot[i], r2])
 
     def demonstrations(self, key: jax.Array) -> tuple[np.ndarray, np.ndarray]:
         """Behaviour-cloning pairs from ``EnvConfig.transition_bank``: for every banked
@@ -730,21 +735,18 @@ class AsterEnv(brax_base.Env):
             raise ValueError("demonstrations need EnvConfig.transition_bank (a .npz from transitions.save_bank)")
         bank = self._bank if self._bank is not None else transitions.load_bank(self.cfg.transition_bank)
         n, m = bank.actions.shape[:2]
-        hover = dyn.hover_action(self.nominal)
-        prev = jnp.concatenate([jnp.broadcast_to(hover, (n, 1, 4)), bank.actions[:, :-1]], axis=1)
         keys = jax.random.split(key, n * m).reshape(n, m, -1)
 
-        def one(sys, a_prev, gate_pos, gate_rot, k):
-            p2, r2 = tr.sample_next_waypoint(k, gate_pos, self.sampler)
-            s = AsterState(sys=sys, params=self.nominal, wp_pos=jnp.stack([gate_pos, p2]),
-                           wp_rot=jnp.stack([gate_rot, r2]), n_traversed=jnp.zeros((), jnp.int32),
-                           prev_action=jnp.clip(a_prev, -1.0, 1.0), t=jnp.zeros((), jnp.int32),
-                           t_limit=jnp.asarray(self.episode_steps, jnp.int32), rng=k,
-                           is_hdss=jnp.zeros((), bool), clock=jnp.zeros((), jnp.int32))
+        def one(i, k, key_k):
+            sys, a_prev, wp_pos, wp_rot = self._bank_entry(bank, i, k, key_k)
+            s = AsterState(sys=sys, params=self.nominal, wp_pos=wp_pos, wp_rot=wp_rot,
+                           n_traversed=jnp.zeros((), jnp.int32), prev_action=jnp.clip(a_prev, -1.0, 1.0),
+                           t=jnp.zeros((), jnp.int32), t_limit=jnp.asarray(self.episode_steps, jnp.int32),
+                           rng=key_k, is_hdss=jnp.zeros((), bool), clock=jnp.zeros((), jnp.int32))
             return observation(self.cfg, s)
 
-        per_step = jax.vmap(one, in_axes=(0, 0, None, None, 0))
-        obs = jax.jit(jax.vmap(per_step))(bank.states, prev, bank.gate_pos, bank.gate_rot, keys)
+        per_step = jax.vmap(one, in_axes=(None, 0, 0))
+        obs = jax.jit(jax.vmap(per_step, in_axes=(0, None, 0)))(jnp.arange(n), jnp.arange(m), keys)
         keep = np.arange(m)[None, :] < np.asarray(bank.t_pass)[:, None]
         return np.asarray(obs)[keep], np.asarray(bank.actions)[keep]
 
