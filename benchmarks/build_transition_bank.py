@@ -5,7 +5,9 @@
 
 Writes the bank (.npz, for ``--set env.transition_bank=... --set env.p_transition=...``) and
 ``<out>.json`` with the command, the counts, the time and the distribution of the traversal
-step, and prints progress per batch.
+step, and prints progress per batch. The bank so far is kept in ``<out>.partial.npz`` (+
+``.json``) after every batch; rerunning the same command after an interruption resumes from
+it (and removes it when done).
 
 Inverted first gates from an evaluation track's hover start (``ProblemConfig(start="hover")``,
 the multi-start optimiser of benchmarks/first_gate_feasibility.py), merged with the bank
@@ -49,10 +51,16 @@ def main(argv=None):
     enable_compilation_cache()
     cfg = transitions.ProblemConfig(iterations=args.iterations, start=args.start, multi_start=args.multi_start,
                                     n_steps=args.n_steps, t_gate=tuple(args.t_gate))
-    bank, stats = transitions.build_bank(jax.random.PRNGKey(args.seed), args.batches, args.batch, cfg=cfg)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.stem + ".partial.npz")  # saved per batch; a rerun resumes from it
+    bank, stats = transitions.build_bank(jax.random.PRNGKey(args.seed), args.batches, args.batch, cfg=cfg,
+                                         checkpoint=partial)
+    if stats["resumed_batches"]:
+        print(f"resumed after {stats['resumed_batches']} batches from {partial}", flush=True)
     transitions.save_bank(out, bank)
+    partial.unlink(missing_ok=True)
+    partial.with_suffix(".json").unlink(missing_ok=True)
     command = " ".join(shlex.quote(a) for a in [sys.executable.split("/")[-1], *sys.argv])
     summary = summarize(bank, stats, cfg, command)
     if args.merge_with:

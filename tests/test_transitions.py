@@ -212,3 +212,28 @@ def test_merge_banks_keeps_every_transition_and_its_steps(bank):
     np.testing.assert_array_equal(merged.states.x_q[n:, :40], short.states.x_q)
     np.testing.assert_array_equal(merged.t_pass[n:], short.t_pass)
     np.testing.assert_array_equal(merged.gate_rot[n:], short.gate_rot)
+
+
+def test_build_bank_checkpoint_resumes_an_interrupted_build_to_the_same_bank(tmp_path):
+    """A build stopped after its first batch and run again with the same checkpoint solves
+    only the second batch and ends with the bank of an uninterrupted build; other settings
+    or a damaged checkpoint give a ValueError."""
+    cfg = transitions.ProblemConfig(iterations=150, n_steps=100, t_gate=(45,))  # short solves
+    key, ckpt = jax.random.PRNGKey(4), tmp_path / "bank.partial.npz"  # key 4: batch 0 banks 1 of 2
+    whole, stats = transitions.build_bank(key, 2, batch=2, cfg=cfg, progress=False)
+    part, stats1 = transitions.build_bank(key, 1, batch=2, cfg=cfg, progress=False, checkpoint=ckpt)
+    assert stats1["resumed_batches"] == 0 and ckpt.with_suffix(".json").exists()
+    resumed, stats2 = transitions.build_bank(key, 2, batch=2, cfg=cfg, progress=False, checkpoint=ckpt)
+    assert stats2["resumed_batches"] == 1 and stats2["problems"] == stats["problems"] == 4
+    assert 0 < part.size <= resumed.size == whole.size == stats2["banked"]
+    np.testing.assert_array_equal(resumed.t_pass, whole.t_pass)
+    np.testing.assert_allclose(resumed.gate_pos, whole.gate_pos)
+    for i, t in enumerate(np.asarray(whole.t_pass)):  # each transition up to its traversal
+        np.testing.assert_allclose(resumed.actions[i, : t + 1], whole.actions[i, : t + 1], atol=1e-6)
+        np.testing.assert_allclose(resumed.states.x_q[i, : t + 1], whole.states.x_q[i, : t + 1], atol=1e-6)
+    assert transitions.load_bank(ckpt).size == whole.size  # the checkpoint holds both batches now
+    with pytest.raises(ValueError, match="other settings.*batch"):
+        transitions.build_bank(key, 3, batch=4, cfg=cfg, progress=False, checkpoint=ckpt)
+    ckpt.with_suffix(".json").write_text("{not json")
+    with pytest.raises(ValueError, match="checkpoint.*cannot read"):
+        transitions.build_bank(key, 2, batch=2, cfg=cfg, progress=False, checkpoint=ckpt)

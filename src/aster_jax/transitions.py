@@ -40,15 +40,18 @@ Public API
 ``solve(params, problem, cfg)``        optimised pre-tanh actions (N, 4) and the final cost
 ``check(params, problem, actions, cfg)``  replay: ``(passed, t_pass, states)``
 ``build_bank(key, n_batches, ...)``    batches of problems -> ``TransitionBank`` + statistics
+                                       (``checkpoint=``: saved per batch, resumable)
 ``save_bank(path, bank)``, ``load_bank(path)``
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import time
+from pathlib import Path
 from typing import Optional
 
 import jax
@@ -225,17 +228,14 @@ def check(params: DynamicsParams, pb: Problem, u: jax.Array, cfg: ProblemConfig 
     return passed, t_pass.astype(jnp.int32), states
 
 
-def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optional[DynamicsParams] = None,
-               sp: Optional[tr.SamplerParams] = None, cfg: ProblemConfig = ProblemConfig(), progress: bool = True):
-    """Solve ``n_batches * batch`` problems (vmapped per batch) and keep those that pass
-    ``check``. Returns ``(TransitionBank, stats)``; ``stats``: problems, banked, seconds."""
-    from aster_jax.env import EnvConfig  # the training sampler's defaults
-
-    params = params if params is not None else DynamicsParams.nominal()
-    sp = sp if sp is not None else tr.SamplerParams.from_config(EnvConfig())
+@functools.lru_cache(maxsize=8)
+def _batch_solver(sp: tr.SamplerParams, cfg: ProblemConfig):
+    """``build_bank``'s compiled batch program ``(params, keys) -> (problems, actions, loss,
+    passed, t_pass, states)``, kept per (sampler, config) so that repeated builds in one
+    process compile it once."""
 
     @jax.jit
-    def run(keys):
+    def run(params, keys):
         """Every problem is solved once per target step in ``cfg.t_gate`` (and, with
         ``cfg.multi_start``, per initial sequence of ``initial_actions``); the first that
         passes is kept."""
@@ -262,26 +262,114 @@ def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optiona
         a, loss, passed, t_pass, states = jax.vmap(one)(pbs)
         return pbs, a, loss, passed, t_pass, states
 
-    kept, t0, n_seen = [], time.perf_counter(), 0
-    for b in range(n_batches):
-        pbs, a, loss, passed, t_pass, states = jax.device_get(run(jax.random.split(jax.random.fold_in(key, b), batch)))
-        n_seen += batch
+    return run
+
+
+def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optional[DynamicsParams] = None,
+               sp: Optional[tr.SamplerParams] = None, cfg: ProblemConfig = ProblemConfig(), progress: bool = True,
+               checkpoint: Optional[str | os.PathLike] = None):
+    """Solve ``n_batches * batch`` problems (vmapped per batch) and keep those that pass
+    ``check``. Returns ``(TransitionBank, stats)``; ``stats``: problems, banked, seconds
+    (all batches, resumed ones included) and ``resumed_batches``.
+
+    Batch ``b`` draws its problems from ``fold_in(key, b)``. With ``checkpoint`` (a ``.npz``
+    path) the bank so far is written there after every batch, with ``<checkpoint>.json``
+    saying how many batches it holds; a later call with the same key, batch size,
+    parameters, sampler and ``cfg`` starts after them (and may ask for more batches), so an
+    interrupted build loses at most the batch in flight. A checkpoint made with other
+    settings raises ValueError."""
+    from aster_jax.env import EnvConfig  # the training sampler's defaults
+
+    params = params if params is not None else DynamicsParams.nominal()
+    sp = sp if sp is not None else tr.SamplerParams.from_config(EnvConfig())
+
+    settings = _build_settings(key, batch, params, sp, cfg)
+    kept, done, seconds_before = [], 0, 0.0
+    if checkpoint is not None:
+        done, seconds_before, previous = _load_build_checkpoint(checkpoint, settings)
+        if previous is not None:
+            kept.append((previous.states, previous.actions, previous.t_pass, previous.gate_pos, previous.gate_rot))
+    t0 = time.perf_counter()
+    for b in range(done, n_batches):
+        pbs, a, loss, passed, t_pass, states = jax.device_get(_batch_solver(sp, cfg)(params, jax.random.split(jax.random.fold_in(key, b), batch)))
         ok = np.asarray(passed)
         kept.append((jax.tree_util.tree_map(lambda x: x[ok], states), a[ok], t_pass[ok], pbs.gate_pos[ok],
                      pbs.gate_rot[ok]))
+        bank = _assemble(kept)
+        seconds = seconds_before + time.perf_counter() - t0
+        if checkpoint is not None:
+            _save_build_checkpoint(checkpoint, settings, b + 1, seconds, bank)
         if progress:
-            n_kept = sum(int(k[2].shape[0]) for k in kept)
-            print(f"transition bank: batch {b + 1}/{n_batches}, {n_kept}/{n_seen} banked "
-                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    cat = lambda *xs: np.concatenate(xs, 0)  # noqa: E731
-    states = jax.tree_util.tree_map(cat, *[k[0] for k in kept])
+            print(f"transition bank: batch {b + 1}/{n_batches}, {bank.size}/{(b + 1) * batch} banked "
+                  f"({seconds:.0f} s)", flush=True)
+    bank = _assemble(kept)
+    n_batches_done = max(done, n_batches)
+    stats = {"problems": n_batches_done * batch, "banked": bank.size,
+             "seconds": seconds_before + time.perf_counter() - t0, "resumed_batches": done}
+    return bank, stats
+
+
+def _assemble(kept) -> TransitionBank:
+    """One bank from per-batch ``(states, actions, t_pass, gate_pos, gate_rot)``; stored
+    steps are cut after the latest traversal."""
+    cat = lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0)  # noqa: E731
+    width = max(int(np.asarray(k[1]).shape[1]) for k in kept)
+    pad = lambda x: np.concatenate([x, np.repeat(x[:, -1:], width - x.shape[1], 1)], 1) if x.shape[1] < width else x  # noqa: E731
+    states = jax.tree_util.tree_map(lambda *xs: cat(*[pad(np.asarray(x)) for x in xs]), *[k[0] for k in kept])
     t_pass = cat(*[k[2] for k in kept]).astype(np.int32)
     m = int(t_pass.max()) + 1 if t_pass.size else 1
-    bank = TransitionBank(states=jax.tree_util.tree_map(lambda x: x[:, :m], states),
-                          actions=cat(*[k[1] for k in kept])[:, :m], t_pass=t_pass,
+    return TransitionBank(states=jax.tree_util.tree_map(lambda x: x[:, :m], states),
+                          actions=cat(*[pad(np.asarray(k[1])) for k in kept])[:, :m], t_pass=t_pass,
                           gate_pos=cat(*[k[3] for k in kept]), gate_rot=cat(*[k[4] for k in kept]))
-    stats = {"problems": n_seen, "banked": bank.size, "seconds": time.perf_counter() - t0}
-    return bank, stats
+
+
+def _build_settings(key, batch, params, sp, cfg) -> dict:
+    """What must match for a checkpointed build to be resumed (JSON-comparable)."""
+    leaves = lambda tree: [np.asarray(x).tolist() for x in jax.tree_util.tree_leaves(tree)]  # noqa: E731
+    key_data = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
+    fields = lambda obj: {f.name: np.asarray(getattr(obj, f.name)).tolist() for f in dataclasses.fields(obj)}  # noqa: E731
+    return {"key": np.asarray(key_data).tolist(), "batch": batch, "params": leaves(params), "sampler": fields(sp),
+            "config": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}}
+
+
+def _load_build_checkpoint(path, settings):
+    """``(batches done, seconds spent, bank or None)`` of a checkpoint at ``path``; nothing
+    there gives ``(0, 0.0, None)``."""
+    import json
+
+    meta = Path(path).with_suffix(".json")
+    if not meta.exists():
+        return 0, 0.0, None
+    try:
+        info = json.loads(meta.read_text())
+        done, seconds, banked, saved = int(info["batches_done"]), float(info["seconds"]), int(info["banked"]), info["settings"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"transition bank checkpoint {meta}: cannot read it ({type(e).__name__}: {e})") from None
+    if saved != json.loads(json.dumps(settings)):
+        differ = sorted(k for k in settings if saved.get(k) != json.loads(json.dumps(settings[k])))
+        raise ValueError(f"transition bank checkpoint {meta} was made with other settings ({', '.join(differ)}); "
+                         "remove it or pass another checkpoint path")
+    bank = load_bank(path) if banked else None
+    if bank is not None and bank.size != banked:
+        raise ValueError(f"transition bank checkpoint {path}: {bank.size} transitions, its .json says {banked}")
+    return done, seconds, bank
+
+
+def _save_build_checkpoint(path, settings, done, seconds, bank: TransitionBank) -> None:
+    """The bank (if not empty), then the .json that counts it, each written to a temporary
+    file and renamed, so that an interruption leaves the previous checkpoint whole."""
+    import json
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if bank.size:
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        save_bank(tmp, bank)
+        os.replace(tmp, path)
+    info = {"batches_done": done, "banked": bank.size, "seconds": round(seconds, 3), "settings": settings}
+    tmp = path.with_name(path.stem + ".tmp.json")
+    tmp.write_text(json.dumps(info))
+    os.replace(tmp, path.with_suffix(".json"))
 
 
 def merge_banks(*banks: TransitionBank) -> TransitionBank:
