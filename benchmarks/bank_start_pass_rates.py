@@ -1,5 +1,9 @@
 """How often a policy passes the banked inverted gate when started along a banked transition
 (p_transition = 1, deterministic policy, 1024 starts), by the start's position along the way.
+The traversal test is the evaluation's (``eps_theta`` = 25 deg at every gate): before
+2026-12-16 (fifth session) this script kept a run's ``eps_inverted_start`` curriculum, which
+at the env's step 0 accepts inverted gates at any attitude, so its earlier figures counted
+passes that evaluation would not.
 
     .venv/bin/python benchmarks/bank_start_pass_rates.py RUN_OR_POLICY results/transitions/bank.npz
 """
@@ -8,7 +12,8 @@ from aster_jax import evaluate, transitions as T
 from aster_jax.env import AsterEnv
 pol = sys.argv[1]; bankp = sys.argv[2]
 policy, cfg = evaluate.load_eval_policy(pol)[:2]
-cfg = cfg.replace(transition_bank=bankp, p_transition=1.0, randomize={})
+# the evaluation's traversal test: eps_theta for every gate (no training curriculum on the tolerance)
+cfg = cfg.replace(transition_bank=bankp, p_transition=1.0, randomize={}, eps_inverted_start=None)
 env = AsterEnv(cfg); bank = T.load_bank(bankp)
 n = 1024
 st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(11), n))
