@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import os
 import time
@@ -288,19 +289,18 @@ def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optiona
     if checkpoint is not None:
         done, seconds_before, previous = _load_build_checkpoint(checkpoint, settings)
         if previous is not None:
-            kept.append((previous.states, previous.actions, previous.t_pass, previous.gate_pos, previous.gate_rot))
+            kept.append(previous)
     t0 = time.perf_counter()
     for b in range(done, n_batches):
         pbs, a, loss, passed, t_pass, states = jax.device_get(_batch_solver(sp, cfg)(params, jax.random.split(jax.random.fold_in(key, b), batch)))
         ok = np.asarray(passed)
-        kept.append((jax.tree_util.tree_map(lambda x: x[ok], states), a[ok], t_pass[ok], pbs.gate_pos[ok],
-                     pbs.gate_rot[ok]))
-        bank = _assemble(kept)
+        kept.append(TransitionBank(states=jax.tree_util.tree_map(lambda x: x[ok], states), actions=a[ok],
+                                   t_pass=t_pass[ok], gate_pos=pbs.gate_pos[ok], gate_rot=pbs.gate_rot[ok]))
         seconds = seconds_before + time.perf_counter() - t0
         if checkpoint is not None:
-            _save_build_checkpoint(checkpoint, settings, b + 1, seconds, bank)
+            _save_build_checkpoint(checkpoint, settings, b + 1, seconds, _assemble(kept))
         if progress:
-            print(f"transition bank: batch {b + 1}/{n_batches}, {bank.size}/{(b + 1) * batch} banked "
+            print(f"transition bank: batch {b + 1}/{n_batches}, {sum(k.size for k in kept)}/{(b + 1) * batch} banked "
                   f"({seconds:.0f} s)", flush=True)
     bank = _assemble(kept)
     n_batches_done = max(done, n_batches)
@@ -309,18 +309,12 @@ def build_bank(key: jax.Array, n_batches: int, batch: int = 128, params: Optiona
     return bank, stats
 
 
-def _assemble(kept) -> TransitionBank:
-    """One bank from per-batch ``(states, actions, t_pass, gate_pos, gate_rot)``; stored
-    steps are cut after the latest traversal."""
-    cat = lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0)  # noqa: E731
-    width = max(int(np.asarray(k[1]).shape[1]) for k in kept)
-    pad = lambda x: np.concatenate([x, np.repeat(x[:, -1:], width - x.shape[1], 1)], 1) if x.shape[1] < width else x  # noqa: E731
-    states = jax.tree_util.tree_map(lambda *xs: cat(*[pad(np.asarray(x)) for x in xs]), *[k[0] for k in kept])
-    t_pass = cat(*[k[2] for k in kept]).astype(np.int32)
-    m = int(t_pass.max()) + 1 if t_pass.size else 1
-    return TransitionBank(states=jax.tree_util.tree_map(lambda x: x[:, :m], states),
-                          actions=cat(*[pad(np.asarray(k[1])) for k in kept])[:, :m], t_pass=t_pass,
-                          gate_pos=cat(*[k[3] for k in kept]), gate_rot=cat(*[k[4] for k in kept]))
+def _assemble(kept: list[TransitionBank]) -> TransitionBank:
+    """One bank from the per-batch banks (``merge_banks``), its stored steps cut after the
+    latest traversal."""
+    bank = merge_banks(*kept)
+    m = int(np.max(bank.t_pass)) + 1 if bank.size else 1
+    return bank.replace(states=jax.tree_util.tree_map(lambda x: x[:, :m], bank.states), actions=bank.actions[:, :m])
 
 
 def _build_settings(key, batch, params, sp, cfg) -> dict:
@@ -328,15 +322,16 @@ def _build_settings(key, batch, params, sp, cfg) -> dict:
     leaves = lambda tree: [np.asarray(x).tolist() for x in jax.tree_util.tree_leaves(tree)]  # noqa: E731
     key_data = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
     fields = lambda obj: {f.name: np.asarray(getattr(obj, f.name)).tolist() for f in dataclasses.fields(obj)}  # noqa: E731
-    return {"key": np.asarray(key_data).tolist(), "batch": batch, "params": leaves(params), "sampler": fields(sp),
-            "config": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}}
+    settings = {"key": np.asarray(key_data).tolist(), "batch": batch, "params": leaves(params), "sampler": fields(sp),
+                "config": dataclasses.asdict(cfg)}
+    return json.loads(json.dumps(settings))  # as a checkpoint's .json reads back (tuples as lists)
 
 
 def _load_build_checkpoint(path, settings):
     """``(batches done, seconds spent, bank or None)`` of a checkpoint at ``path``; nothing
-    there gives ``(0, 0.0, None)``."""
-    import json
-
+    there gives ``(0, 0.0, None)``. The .json is the commit point: rows that the bank file
+    holds beyond its count (a write interrupted between the two files) are dropped, and
+    their batch is solved again."""
     meta = Path(path).with_suffix(".json")
     if not meta.exists():
         return 0, 0.0, None
@@ -345,21 +340,22 @@ def _load_build_checkpoint(path, settings):
         done, seconds, banked, saved = int(info["batches_done"]), float(info["seconds"]), int(info["banked"]), info["settings"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"transition bank checkpoint {meta}: cannot read it ({type(e).__name__}: {e})") from None
-    if saved != json.loads(json.dumps(settings)):
-        differ = sorted(k for k in settings if saved.get(k) != json.loads(json.dumps(settings[k])))
+    if saved != settings:
+        differ = sorted(k for k in settings if saved.get(k) != settings[k])
         raise ValueError(f"transition bank checkpoint {meta} was made with other settings ({', '.join(differ)}); "
                          "remove it or pass another checkpoint path")
     bank = load_bank(path) if banked else None
-    if bank is not None and bank.size != banked:
+    if bank is not None and bank.size < banked:
         raise ValueError(f"transition bank checkpoint {path}: {bank.size} transitions, its .json says {banked}")
+    if bank is not None and bank.size > banked:
+        bank = jax.tree_util.tree_map(lambda x: x[:banked], bank)
     return done, seconds, bank
 
 
 def _save_build_checkpoint(path, settings, done, seconds, bank: TransitionBank) -> None:
     """The bank (if not empty), then the .json that counts it, each written to a temporary
-    file and renamed, so that an interruption leaves the previous checkpoint whole."""
-    import json
-
+    file and renamed, so that an interruption leaves a checkpoint that loads (see
+    ``_load_build_checkpoint``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if bank.size:
