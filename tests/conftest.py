@@ -1,8 +1,20 @@
-"""Shared test setup: JAX on the CPU with the persistent compilation cache."""
+"""Shared test setup: JAX on the CPU with the persistent compilation cache, and XLA's
+backend optimisation level 1 instead of 2.
+
+The suite is dominated by compiling, not running, its programs. At level 1, LLVM spends less
+time on each kernel: on this project's 2-core machine the default env's reset + 200-step
+rollout (256 envs) compiled in ~40 s instead of ~55 s and ran as fast
+(benchmarks/RESULTS.md, "Test suite"). The level goes into XLA_FLAGS before JAX starts, so
+subprocesses (the CLI tests) and notebook kernels inherit it, and it is part of the
+persistent cache's key. A level already set in XLA_FLAGS is kept.
+"""
 
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+_flags = os.environ.get("XLA_FLAGS", "")
+if "xla_backend_optimization_level" not in _flags:
+    os.environ["XLA_FLAGS"] = (_flags + " --xla_backend_optimization_level=1").strip()
 
 import jax  # noqa: E402
 

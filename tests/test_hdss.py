@@ -476,10 +476,12 @@ def test_flip_seeds_start_near_upright_stay_feasible_and_replay_into_the_inverte
     assert z_lB.max() < 0.0  # payload below the rotor plane at the gate
     # the implied commands through the rate loop: measured 96.5 % traversals, median 2.8 cm
     assert rep_f["traversed"][ok].mean() > 0.9, rep_f["traversed"][ok].mean()
-    # Upright gates are untouched: the same seeded trajectories with and without flip.
+    # Upright gates are untouched: the same seeded trajectories with and without flip (two
+    # different compiled programs, so equal up to float32 rounding, not bit for bit).
     (a, _), b = run_flip(ROTS["upright"]), run_default(ROTS["upright"])[0]
-    for name in ("x_q", "v_l", "rot", "thrust_cmd", "start"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    np.testing.assert_array_equal(a.start, b.start)
+    for name in ("x_q", "v_l", "rot", "thrust_cmd"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-5, err_msg=name)
 
 
 def test_flip_is_validated():

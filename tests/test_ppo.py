@@ -143,7 +143,8 @@ _TWO_DEVICE_SCRIPT = textwrap.dedent("""
 
 def test_two_devices_give_the_same_result_as_one():
     cache = os.environ.get("ASTER_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
+    env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip(),
+               JAX_PLATFORMS="cpu",
                ASTER_JAX_CACHE=os.path.abspath(cache))
     proc = subprocess.run([sys.executable, "-c", _TWO_DEVICE_SCRIPT], env=env, capture_output=True, text=True,
                           timeout=300)

@@ -158,10 +158,10 @@ def test_corrupt_checkpoint_and_bad_override_give_one_line_errors(tmp_path):
 
 def test_smoke_preset_end_to_end_through_the_cli(tmp_path):
     pytest.importorskip("aster_jax.env")
-    t = time.time()
-    proc = _cli("--preset", "smoke", "--out", str(tmp_path / "smoke"), timeout=170)
+    # A generous limit: it catches a compile that blows up, not a busy machine (this
+    # takes ~80 s alone on a 2-core CPU, mostly compiling, and longer beside another worker).
+    proc = _cli("--preset", "smoke", "--out", str(tmp_path / "smoke"), timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert time.time() - t < 170
     assert "compile_s:" in proc.stdout and "env_steps_per_s:" in proc.stdout
     run = tmp_path / "smoke"
     cfg = json.loads((run / "config.json").read_text())
