@@ -1,5 +1,5 @@
 """Shared test setup: JAX on the CPU with the persistent compilation cache, and XLA's
-backend optimisation level 1 instead of 2.
+backend optimisation level 1 instead of its default 3.
 
 The suite is dominated by compiling, not running, its programs. At level 1, LLVM spends less
 time on each kernel: on this project's 2-core machine the default env's reset + 200-step
