@@ -207,3 +207,40 @@ def test_demo_config_errors():
         ppo.Trainer(cfg, env, demos=wrong)
     with pytest.raises(ValueError, match="demo_coef"):
         _point_mass(demo_coef=-1.0)
+
+
+def test_correlated_noise_is_a_stationary_ar1_process():
+    """AR(1) by hand: from N(0, 1), ``eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t`` stays
+    N(0, 1) and its lag-k correlation is beta^k."""
+    beta, n, steps = 0.9, 200_000, 12
+    eps = [jax.random.normal(jax.random.PRNGKey(0), (n,))]
+    for t in range(steps):
+        eps.append(ppo.correlated_noise(eps[-1], jax.random.PRNGKey(100 + t), beta))
+    e = np.stack([np.asarray(x) for x in eps])
+    assert np.abs(e.mean(axis=1)).max() < 0.01  # 4.5 sigma of a 200k-sample mean
+    np.testing.assert_allclose(e.var(axis=1), 1.0, atol=0.015)
+    for lag in (1, 2, 5, 10):
+        corr = np.mean(e[lag:] * e[:-lag]) / np.mean(e * e)
+        assert corr == pytest.approx(beta ** lag, abs=0.01), lag
+
+
+def test_rollout_noise_corr_correlates_the_standardised_action_noise():
+    """In a rollout with ``noise_corr = beta`` the standardised sample noise
+    ``(u - mean) / std`` of consecutive steps is correlated by beta (white noise: ~0), each
+    step's is N(0, 1), and the stored log-probability is the per-step Gaussian's."""
+    out = {}
+    for beta in (0.0, 0.8):
+        cfg, env = _point_mass(noise_corr=beta, num_envs=256, unroll_length=24)
+        trainer = ppo.Trainer(cfg, env)
+        state = trainer.init(jax.random.PRNGKey(1))
+        _, _, data, _ = jax.jit(trainer.rollout)(state.params, state.env_state, state.episodes, jax.random.PRNGKey(2))
+        dist = trainer.networks.dist.create_dist(trainer.networks.dist_params(state.params, data.obs))
+        z = np.asarray((data.raw_action - dist.loc) / dist.scale)  # (T, B, act)
+        out[beta] = np.mean(z[1:] * z[:-1]) / np.mean(z * z)
+        assert z.mean() == pytest.approx(0.0, abs=0.05) and z.var() == pytest.approx(1.0, abs=0.05)
+        np.testing.assert_allclose(data.log_prob, trainer.networks.dist.log_prob(
+            trainer.networks.dist_params(state.params, data.obs), data.raw_action), rtol=1e-5, atol=1e-5)
+    assert abs(out[0.0]) < 0.03
+    assert out[0.8] == pytest.approx(0.8, abs=0.03)
+    with pytest.raises(ValueError, match="noise_corr"):
+        _point_mass(noise_corr=1.0)

@@ -19,6 +19,15 @@ drawn with replacement (the squared distance between the deterministic action an
 demonstrated one). The demonstrations are plain arrays; where they come from is the caller's
 business (``train.py`` asks the env, e.g. ``AsterEnv.demonstrations``).
 
+Optional temporally correlated exploration: with ``PPOConfig.noise_corr = beta > 0`` the
+standard-normal noise of the action samples follows an AR(1) process over the steps of each
+rollout, ``eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t`` (``eps_0`` and ``xi_t`` standard
+normal), so every ``eps_t`` is still N(0, 1) but neighbouring steps are correlated by
+``beta`` (time constant ``1 / (1 - beta)`` steps). A sustained body rate, which a flip needs
+for ~30 control steps, is then explored far more often than with white noise at 100 Hz.
+The log-probabilities stay those of the per-step Gaussian (as in Hollenstein et al., "Colored
+noise in PPO", 2024). ``noise_corr = 0`` is the white-noise sampler, bit for bit.
+
 Env contract (docs/CONTRACTS.md): unbatched brax ``Env``; ``step`` auto-resets; on the step
 where an episode ends ``done == 1``, ``info["truncation"] == 1`` iff it ended by the time
 limit, ``info["final_obs"]`` is the observation reached before the reset. GAE bootstraps
@@ -73,6 +82,7 @@ class PPOConfig:
     normalize_advantage: bool = True  # per minibatch
     demo_coef: float = 0.0  # weight of the behaviour-cloning term on ``Demos`` (0: plain PPO)
     demo_batch: int = 256  # demonstrations drawn (with replacement) per minibatch
+    noise_corr: float = 0.0  # beta of AR(1) exploration noise across the steps of a rollout (0: white)
     network: NetworkConfig = NetworkConfig()
 
     def __post_init__(self):
@@ -84,6 +94,8 @@ class PPOConfig:
                              f"divisible by num_minibatches = {self.num_minibatches}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError("gamma and gae_lambda must lie in [0, 1]")
+        if not 0.0 <= self.noise_corr < 1.0:
+            raise ValueError(f"noise_corr must lie in [0, 1), got {self.noise_corr}")
         if not self.demo_coef >= 0.0 or int(self.demo_batch) <= 0:
             raise ValueError(f"demo_coef must be >= 0 and demo_batch positive, got {self.demo_coef}, "
                              f"{self.demo_batch}")
@@ -207,6 +219,13 @@ def ppo_loss(networks: Networks, params: PolicyParams, batch: Batch, config: PPO
     return loss, metrics
 
 
+def correlated_noise(prev: jax.Array, key: jax.Array, beta: float) -> jax.Array:
+    """One step of the AR(1) exploration noise: ``beta * prev + sqrt(1 - beta^2) * xi``,
+    ``xi ~ N(0, 1)`` of ``prev``'s shape. Stationary: N(0, 1) in, N(0, 1) out."""
+    xi = jax.random.normal(key, prev.shape, prev.dtype)
+    return beta * prev + math.sqrt(1.0 - beta * beta) * xi
+
+
 def demo_loss(networks: Networks, params: PolicyParams, obs: jax.Array, action: jax.Array) -> jax.Array:
     """Behaviour cloning: mean over the rows of ``|tanh(mean(obs)) - action|^2``, the squared
     distance between the deterministic action (what evaluation flies) and the demonstrated
@@ -302,11 +321,18 @@ class Trainer:
         episode metrics summed over the episodes that ended, episode count)."""
         nets = self.networks
 
+        beta = float(self.config.noise_corr)
+
         def env_step(carry, key_step):
-            env_state, episodes, finished = carry
+            env_state, episodes, finished, noise = carry
             obs = env_state.obs
             dist_params = nets.dist_params(params, obs)
-            raw_action = nets.dist.sample_no_postprocessing(dist_params, key_step)
+            if beta > 0.0:
+                noise = correlated_noise(noise, key_step, beta)
+                dist = nets.dist.create_dist(dist_params)
+                raw_action = dist.loc + dist.scale * noise
+            else:
+                raw_action = nets.dist.sample_no_postprocessing(dist_params, key_step)
             log_prob = nets.dist.log_prob(dist_params, raw_action)
             next_state = self._constrain(self._step(env_state, jnp.tanh(raw_action)), 0)
             done = next_state.done.astype(jnp.float32)
@@ -321,12 +347,17 @@ class Trainer:
                                     reward=next_state.reward.astype(jnp.float32), done=done,
                                     truncation=info["truncation"].astype(jnp.float32),
                                     final_obs=info["final_obs"])
-            return (next_state, episodes, finished), transition
+            return (next_state, episodes, finished, noise), transition
 
         zero = jnp.zeros((), jnp.float32)
         finished0 = (zero, zero, {k: zero for k in episodes.metrics}, zero)
         keys = jax.random.split(key, self.config.unroll_length)
-        (env_state, episodes, finished), data = jax.lax.scan(env_step, (env_state, episodes, finished0), keys)
+        noise0 = jnp.zeros((), jnp.float32)
+        if beta > 0.0:  # the rollout's first noise, stationary: N(0, 1)
+            shape = (self.config.num_envs, self.config.network.action_size)
+            noise0 = self._constrain(jax.random.normal(jax.random.fold_in(key, 0xC0), shape), 0)
+        (env_state, episodes, finished, _), data = jax.lax.scan(env_step, (env_state, episodes, finished0, noise0),
+                                                                keys)
         return env_state, episodes, data, finished
 
     def update(self, params: PolicyParams, opt_state, data: Transition, key: jax.Array):
