@@ -23,10 +23,12 @@ Optional temporally correlated exploration: with ``PPOConfig.noise_corr = beta >
 standard-normal noise of the action samples follows an AR(1) process over the steps of each
 rollout, ``eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t`` (``eps_0`` and ``xi_t`` standard
 normal), so every ``eps_t`` is still N(0, 1) but neighbouring steps are correlated by
-``beta`` (time constant ``1 / (1 - beta)`` steps). A sustained body rate, which a flip needs
-for ~30 control steps, is then explored far more often than with white noise at 100 Hz.
-The log-probabilities stay those of the per-step Gaussian (as in Hollenstein et al., "Colored
-noise in PPO", 2024). ``noise_corr = 0`` is the white-noise sampler, bit for bit.
+``beta`` (time constant ``1 / (1 - beta)`` steps), meant to explore sustained body rates
+(a flip needs ~30 control steps of them). The log-probabilities stay those of the per-step
+Gaussian (as in Hollenstein et al., "Colored noise in PPO", 2024). ``noise_corr = 0`` makes
+the same draws as the white-noise sampler always did. On the ASTER task PPO shrank its
+learnt std until the trajectory's perturbation was as small as with white noise, and learnt
+more slowly (results/policy/TRAINING.md, 2026-12-17), so it is off by default.
 
 Env contract (docs/CONTRACTS.md): unbatched brax ``Env``; ``step`` auto-resets; on the step
 where an episode ends ``done == 1``, ``info["truncation"] == 1`` iff it ended by the time
