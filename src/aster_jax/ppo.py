@@ -356,7 +356,7 @@ class Trainer:
         keys = jax.random.split(key, self.config.unroll_length)
         noise0 = jnp.zeros((), jnp.float32)
         if beta > 0.0:  # the rollout's first noise, stationary: N(0, 1)
-            shape = (self.config.num_envs, self.config.network.action_size)
+            shape = env_state.obs.shape[:1] + (self.config.network.action_size,)
             noise0 = self._constrain(jax.random.normal(jax.random.fold_in(key, 0xC0), shape), 0)
         (env_state, episodes, finished, _), data = jax.lax.scan(env_step, (env_state, episodes, finished0, noise0),
                                                                 keys)
