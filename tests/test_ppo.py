@@ -244,3 +244,40 @@ def test_rollout_noise_corr_correlates_the_standardised_action_noise():
     assert out[0.8] == pytest.approx(0.8, abs=0.03)
     with pytest.raises(ValueError, match="noise_corr"):
         _point_mass(noise_corr=1.0)
+
+
+def test_adapt_learning_rate_follows_the_rsl_rl_rule():
+    """rsl_rl's adaptive schedule by hand: KL above 2 x desired divides by 1.5, below half of
+    it (and positive) multiplies by 1.5, in between (or KL <= 0) keeps, within [1e-5, 1e-2]."""
+    lr = lambda v, kl: float(ppo.adapt_learning_rate(jnp.float32(v), jnp.float32(kl), 0.01))  # noqa: E731
+    assert lr(3e-4, 0.03) == pytest.approx(2e-4)
+    assert lr(3e-4, 0.004) == pytest.approx(4.5e-4)
+    assert lr(3e-4, 0.01) == pytest.approx(3e-4) and lr(3e-4, 0.019) == pytest.approx(3e-4)
+    assert lr(3e-4, 0.0) == pytest.approx(3e-4) and lr(3e-4, -1e-4) == pytest.approx(3e-4)
+    assert lr(1.2e-5, 0.5) == pytest.approx(1e-5) and lr(8e-3, 1e-4) == pytest.approx(1e-2)
+
+
+def _adaptive_update(desired_kl, lr0, epochs, minibatches):
+    cfg, env = _point_mass(desired_kl=desired_kl, learning_rate=lr0, num_epochs=epochs,
+                           num_minibatches=minibatches)
+    trainer = ppo.Trainer(cfg, env)
+    state = trainer.init(jax.random.PRNGKey(3))
+    _, _, data, _ = jax.jit(trainer.rollout)(state.params, state.env_state, state.episodes, jax.random.PRNGKey(4))
+    _, opt_state, metrics = jax.jit(trainer.update)(state.params, state.opt_state, data, jax.random.PRNGKey(5))
+    return float(opt_state[1].hyperparams["learning_rate"]), metrics
+
+
+def test_update_adapts_the_learning_rate_once_per_minibatch():
+    """With ``desired_kl`` the optimiser state carries the learning rate and each minibatch
+    step applies the rule once. A huge target always raises it: x1.5 per minibatch (the first
+    minibatch's KL is zero up to rounding, since the policy has not moved yet); a tiny one
+    lowers it to the floor; the rate the steps used is reported."""
+    lr, metrics = _adaptive_update(1e6, 1e-4, epochs=1, minibatches=4)
+    assert min(abs(lr / (1e-4 * 1.5 ** k) - 1.0) for k in (3, 4)) < 1e-5, lr
+    assert float(metrics["loss/learning_rate"]) > 1e-4
+    assert _adaptive_update(1e6, 1e-3, epochs=2, minibatches=8)[0] == pytest.approx(1e-2)
+    assert _adaptive_update(1e-12, 1e-4, epochs=2, minibatches=8)[0] == pytest.approx(1e-5)
+    cfg, env = _point_mass()
+    assert not hasattr(ppo.Trainer(cfg, env).init(jax.random.PRNGKey(0)).opt_state[1], "hyperparams")
+    with pytest.raises(ValueError, match="desired_kl"):
+        _point_mass(desired_kl=-0.01)

@@ -30,6 +30,15 @@ the same draws as the white-noise sampler always did. On the ASTER task PPO shra
 learnt std until the trajectory's perturbation was as small as with white noise, and learnt
 more slowly (results/policy/TRAINING.md, 2026-12-17), so it is off by default.
 
+Optional adaptive learning rate: with ``PPOConfig.desired_kl > 0`` the learning rate lives in
+the optimiser state (``optax.inject_hyperparams``) and follows rsl_rl's ``"adaptive"``
+schedule, the one of the Genesis drone examples whose 2 x 128 tanh MLP the paper's policy
+matches: before each minibatch step the rate is divided by 1.5 if that minibatch's KL
+estimate ``mean((r - 1) - log r)`` exceeds ``2 desired_kl`` and multiplied by 1.5 if it is
+below ``desired_kl / 2`` (``adapt_learning_rate``), within [1e-5, 1e-2]. rsl_rl uses the
+Gaussians' analytic KL; this is the sample estimate of the same KL. ``desired_kl = 0`` (the
+default) keeps plain ``optax.adam`` at ``learning_rate``, with the same state as before.
+
 Env contract (docs/CONTRACTS.md): unbatched brax ``Env``; ``step`` auto-resets; on the step
 where an episode ends ``done == 1``, ``info["truncation"] == 1`` iff it ended by the time
 limit, ``info["final_obs"]`` is the observation reached before the reset. GAE bootstraps
@@ -85,6 +94,7 @@ class PPOConfig:
     demo_coef: float = 0.0  # weight of the behaviour-cloning term on ``Demos`` (0: plain PPO)
     demo_batch: int = 256  # demonstrations drawn (with replacement) per minibatch
     noise_corr: float = 0.0  # beta of AR(1) exploration noise across the steps of a rollout (0: white)
+    desired_kl: float = 0.0  # > 0: rsl_rl's adaptive learning rate toward this KL per minibatch (0: fixed)
     network: NetworkConfig = NetworkConfig()
 
     def __post_init__(self):
@@ -96,6 +106,8 @@ class PPOConfig:
                              f"divisible by num_minibatches = {self.num_minibatches}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError("gamma and gae_lambda must lie in [0, 1]")
+        if not self.desired_kl >= 0.0:
+            raise ValueError(f"desired_kl must be >= 0 (0: a fixed learning rate), got {self.desired_kl}")
         if not 0.0 <= self.noise_corr < 1.0:
             raise ValueError(f"noise_corr must lie in [0, 1), got {self.noise_corr}")
         if not self.demo_coef >= 0.0 or int(self.demo_batch) <= 0:
@@ -221,6 +233,15 @@ def ppo_loss(networks: Networks, params: PolicyParams, batch: Batch, config: PPO
     return loss, metrics
 
 
+def adapt_learning_rate(lr: jax.Array, kl: jax.Array, desired_kl: float, factor: float = 1.5,
+                        lr_min: float = 1e-5, lr_max: float = 1e-2) -> jax.Array:
+    """rsl_rl's adaptive schedule (``schedule="adaptive"``), one minibatch: divide the learning
+    rate by ``factor`` when the minibatch's KL exceeds twice ``desired_kl``, multiply it when
+    the KL is below half of it (and positive), within ``[lr_min, lr_max]``."""
+    lr = jnp.where(kl > 2.0 * desired_kl, jnp.maximum(lr_min, lr / factor), lr)
+    return jnp.where((kl < 0.5 * desired_kl) & (kl > 0.0), jnp.minimum(lr_max, lr * factor), lr)
+
+
 def correlated_noise(prev: jax.Array, key: jax.Array, beta: float) -> jax.Array:
     """One step of the AR(1) exploration noise: ``beta * prev + sqrt(1 - beta^2) * xi``,
     ``xi ~ N(0, 1)`` of ``prev``'s shape. Stationary: N(0, 1) in, N(0, 1) out."""
@@ -276,8 +297,10 @@ class Trainer:
         self.mesh = mesh
         self.demos = demos if config.demo_coef > 0.0 else None
         self.networks = make_networks(config.network)
-        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm),
-                                     optax.adam(config.learning_rate, eps=1e-5))
+        # with desired_kl the learning rate lives in the optimiser state (optax.inject_hyperparams)
+        adam = (optax.inject_hyperparams(optax.adam)(learning_rate=config.learning_rate, eps=1e-5)
+                if config.desired_kl > 0.0 else optax.adam(config.learning_rate, eps=1e-5))
+        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
         self._reset = jax.vmap(env.reset)
         self._step = jax.vmap(env.step)
         self._run_jit: dict[int, Any] = {}
@@ -395,6 +418,13 @@ class Trainer:
             weights, opt_state = carry
             grads, metrics = grad_fn(weights, minibatch, idx)
             metrics["loss/grad_norm"] = optax.tree.norm(grads)
+            if cfg.desired_kl > 0.0:  # rsl_rl: adapt on this minibatch's KL before its step
+                clip_state, adam_state = opt_state
+                lr = adapt_learning_rate(adam_state.hyperparams["learning_rate"], metrics["loss/approx_kl"],
+                                         cfg.desired_kl)
+                opt_state = (clip_state, adam_state._replace(
+                    hyperparams={**adam_state.hyperparams, "learning_rate": lr}))
+                metrics["loss/learning_rate"] = lr
             updates, opt_state = self.optimizer.update(grads, opt_state, weights)
             return (optax.apply_updates(weights, updates), opt_state), metrics
 
