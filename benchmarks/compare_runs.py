@@ -68,6 +68,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", default="1e7,2e7,3e7,4.5e7,6e7,9e7,1.2e8",
                     help="comma-separated env-steps of the table")
     ap.add_argument("--window", type=float, default=2.5e6, help="env-steps averaged per value")
+    ap.add_argument("--reach", default="", help="comma-separated returns: the first env-steps at which "
+                    "each run's windowed return reaches each")
     ap.add_argument("--save-csv", metavar="DIR", help="also write each run's COLUMNS to DIR/LABEL.csv")
     args = ap.parse_args(argv)
     runs = {}
@@ -106,6 +108,16 @@ def main(argv=None) -> int:
             vals = [window_mean(run, k, step, args.window) for k, _ in PANELS]
             cells.append("-" if np.isnan(vals[0]) else " / ".join(f"{v:.2f}" for v in vals))
         lines.append(f"| {step:.2g} | " + " | ".join(cells) + " |")
+    targets = [float(x) for x in args.reach.split(",") if x]
+    if targets:
+        lines += ["", "First env-steps at which the windowed return reaches a value (- : never):", "",
+                  "| return | " + " | ".join(runs) + " |", "|---:|" + "---:|" * len(runs)]
+    for target in targets:
+        cells = []
+        for run in runs.values():
+            hit = [x for x in run["env_steps"] if window_mean(run, "episode/return", x, args.window) >= target]
+            cells.append(f"{hit[0]:.3g}" if hit else "-")
+        lines.append(f"| {target:g} | " + " | ".join(cells) + " |")
     with open(args.out + ".md", "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))

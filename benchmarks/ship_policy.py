@@ -77,7 +77,8 @@ def main() -> int:
         "",
         f"- seed {cfg.get('seed')}, {cfg['ppo']['num_envs']} envs x {cfg['ppo']['unroll_length']} steps, "
         f"{cfg['ppo']['num_minibatches']} minibatches, {cfg['ppo']['num_epochs']} epochs, "
-        f"lr {cfg['ppo']['learning_rate']}",
+        f"lr {cfg['ppo']['learning_rate']}"
+        + (f" (adaptive, desired_kl {cfg['ppo']['desired_kl']})" if cfg['ppo'].get('desired_kl', 0) else ""),
         f"- env-steps: {int(float(rows[-1]['env_steps'])):,} in {len(rows)} iterations",
     ]
     if times:
