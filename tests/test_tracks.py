@@ -174,6 +174,34 @@ def test_sampler_inverted_max_drop_option():
         EnvConfig(wp_inverted_max_drop=-1.0)
 
 
+def test_sampler_tilted_waypoints_option():
+    """Off by default; with tilt_share 0.3 the waypoints whose kind draw lies in [0.3, 0.6)
+    (upright ones before) are rolled about x_T by U(-180, 180) deg: positions, x_T and the
+    inverted ones are unchanged, z_T stays perpendicular to x_T, and the tilt of z_T from
+    +z_W, arccos(z_T . z_W) = |angle|, is uniform on [0, 180] deg (mean 90, P(< 45) = 1/4)."""
+    prev = jnp.array([0.0, 0.0, 2.0])
+    keys = jax.random.split(jax.random.PRNGKey(3), 6000)
+    draw = lambda sp: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp))(keys)  # noqa: E731
+    base_pos, base_rot = map(np.asarray, draw(tr.SamplerParams()))
+    pos, rot = map(np.asarray, draw(tr.SamplerParams(tilt_share=0.3)))
+    np.testing.assert_allclose(pos, base_pos, atol=1e-6)
+    np.testing.assert_allclose(rot[:, :, 0], base_rot[:, :, 0], atol=1e-6)  # x_T unchanged
+    np.testing.assert_allclose(np.einsum("nij,nik->njk", rot, rot), np.broadcast_to(np.eye(3), rot.shape), atol=1e-5)
+    changed = np.abs(rot - base_rot).max(axis=(1, 2)) > 1e-4
+    base_inv = base_rot[:, 2, 2] < 0
+    assert not np.any(changed & base_inv)  # inverted waypoints untouched
+    assert abs(np.mean(changed) - 0.3) < 0.03  # 6000 draws: std 0.006
+    tilt = np.degrees(np.arccos(np.clip(rot[changed, 2, 2], -1, 1)))
+    assert abs(tilt.mean() - 90.0) < 4.0 and abs(np.mean(tilt < 45.0) - 0.25) < 0.04
+    # both roll directions: y-component of z_T (along y_T of the upright frame) takes both signs
+    side = np.einsum("ni,ni->n", rot[changed, :, 2], base_rot[changed, :, 1])
+    assert 0.4 < np.mean(side < 0) < 0.6
+    assert tr.SamplerParams.from_config(EnvConfig(wp_tilt_share=0.3)) == tr.SamplerParams(tilt_share=0.3)
+    for bad in (0.8, -0.1):  # p_inverted 0.3: at most 0.7
+        with pytest.raises(ValueError, match="wp_tilt_share"):
+            EnvConfig(wp_tilt_share=bad)
+
+
 def test_random_track_fits_workspace():
     t = tr.random_track(jax.random.PRNGKey(3), 10)
     assert t.n_waypoints == 10

@@ -156,6 +156,12 @@ class EnvConfig:
     height is U(max(lo, z_prev - this), wp_height[1]) (None: no limit, the paper's ranges).
     Not in the paper: of 19 inverted gates more than 1 m below an upright one, the transition
     optimiser flew none (results/transitions/sampler_feasibility.md)."""
+    wp_tilt_share: float = 0.0
+    """share of sampled training waypoints that are TILTED (not in the paper; 0: off): rolled
+    about ``x_T`` by ``U(-180, 180)`` deg, so their thrust axis lies anywhere between upright
+    and inverted. The rest: inverted with ``p_inverted``, else upright. Meant as a continuum
+    of gates between the two kinds, from which the roll into an inverted gate can be learnt
+    step by step (``tracks._maybe_tilted``)."""
     p_inverted_after_seed: Optional[float] = None
     """probability that the waypoint after an HDSS-seeded one is inverted, so that entering an
     inverted gate from flight is practised right after the seeded traversal (None: p_inverted;
@@ -316,6 +322,8 @@ def _validate(cfg: EnvConfig) -> None:
         fail("wp_height", f"must be (lo, hi) with lo <= hi inside the workspace height ({lo[2]}, {hi[2]})")
     if not number(cfg.wp_min_separation) or not 0.0 <= cfg.wp_min_separation <= cfg.wp_offset_xy:
         fail("wp_min_separation", "must be a number in [0, wp_offset_xy]")
+    if not number(cfg.wp_tilt_share) or not 0.0 <= cfg.wp_tilt_share <= 1.0 - cfg.p_inverted:
+        fail("wp_tilt_share", "must be a share in [0, 1 - p_inverted]")
     if cfg.p_inverted_after_seed is not None and not (number(cfg.p_inverted_after_seed)
                                                        and 0.0 <= cfg.p_inverted_after_seed <= 1.0):
         fail("p_inverted_after_seed", "must be None or a probability in [0, 1]")

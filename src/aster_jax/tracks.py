@@ -18,6 +18,8 @@ stays away from the walls. ``x_T`` is horizontal and points along the direction 
 heading_noise)``; the waypoint is inverted with probability ``p_inverted``. Two options the
 paper does not have, off by default: ``min_separation`` (an offset shorter than this is pushed
 out radially) and ``inverted_height_lo`` (inverted waypoints drawn from ``U(this, 3.0)``).
+``inverted_max_drop`` and ``tilt_share`` (tilted waypoints between upright and inverted) are
+documented at ``_height`` and ``_maybe_tilted``.
 
 JSON track file (copy one of ``src/aster_jax/tracks/*.json`` and edit it)::
 
@@ -105,6 +107,7 @@ class SamplerParams:
     min_separation: float = struct.field(pytree_node=False, default=0.0)  # m, horizontal offset >= this
     inverted_height_lo: float = struct.field(pytree_node=False, default=0.5)  # m, inverted wps: U(this, hi)
     inverted_max_drop: float = struct.field(pytree_node=False, default=math.inf)  # m, inverted wp >= prev z - this
+    tilt_share: float = struct.field(pytree_node=False, default=0.0)  # share of wps rolled by +-U(0, 180) deg
 
     @classmethod
     def from_config(cls, cfg: Any) -> "SamplerParams":
@@ -120,6 +123,7 @@ class SamplerParams:
             inverted_height_lo=float(cfg.wp_height_inverted_lo if cfg.wp_height_inverted_lo is not None
                                      else cfg.wp_height[0]),
             inverted_max_drop=float(cfg.wp_inverted_max_drop if cfg.wp_inverted_max_drop is not None else math.inf),
+            tilt_share=float(cfg.wp_tilt_share),
         )
 
 
@@ -142,8 +146,21 @@ def sample_next_waypoint(key: jax.Array, prev_pos: jax.Array, sp: SamplerParams)
     pos = jnp.concatenate([xy, z[None]])
     step = xy - prev_pos[:2]
     yaw = jnp.arctan2(step[1], step[0]) + sp.heading_noise * (2.0 * u[3] - 1.0)
-    rot = waypoint_rot(yaw, inverted)
+    rot = _maybe_tilted(key, u[4], waypoint_rot(yaw, inverted), sp)
     return pos, rot
+
+
+def _maybe_tilted(key: jax.Array, u_kind: jax.Array, rot: jax.Array, sp: SamplerParams) -> jax.Array:
+    """The sampler's tilted waypoints (``tilt_share`` > 0; not in the paper): a waypoint whose
+    kind draw ``u_kind`` lies in ``[p_inverted, p_inverted + tilt_share)`` (an upright one
+    otherwise) is rolled about its ``x_T`` by an angle ``U(-180, 180)`` deg, so that
+    ``z_T`` is tilted anywhere between upright and inverted. Its extra draw comes from
+    ``fold_in(key, 1)``, so with ``tilt_share = 0`` the sampler's random stream is the paper's."""
+    if sp.tilt_share <= 0.0:  # static: the default program has no tilt code
+        return rot
+    angle = math.pi * (2.0 * jax.random.uniform(jax.random.fold_in(key, 1)) - 1.0)
+    tilted = (u_kind >= sp.p_inverted) & (u_kind < sp.p_inverted + sp.tilt_share)
+    return jnp.where(tilted, rot @ so3.rot_x(angle), rot)
 
 
 def _height(sp: SamplerParams, u: jax.Array, inverted: jax.Array, prev_z=None) -> jax.Array:
@@ -163,7 +180,7 @@ def sample_first_waypoint(key: jax.Array, sp: SamplerParams) -> tuple[jax.Array,
     inverted = u[4] < sp.p_inverted
     z = _height(sp, u[2], inverted)
     yaw = math.pi * (2.0 * u[3] - 1.0)
-    return jnp.concatenate([xy, z[None]]), waypoint_rot(yaw, inverted)
+    return jnp.concatenate([xy, z[None]]), _maybe_tilted(key, u[4], waypoint_rot(yaw, inverted), sp)
 
 
 # ----------------------------------------------------------------------------- tracks
