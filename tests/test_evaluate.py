@@ -129,6 +129,10 @@ def test_random_eval_tracks_are_the_papers_whatever_the_run_trained_on():
     paper = ev.resolve_tracks("random", 4, 10, 3, EnvConfig())
     for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, aided), paper):
         np.testing.assert_array_equal(a.pos, b.pos)
+    for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_tilt_share=0.5)), paper):
+        np.testing.assert_array_equal(a.rot, b.rot)  # no tilted gates either
+    tilted = ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_tilt_share=0.5), run_sampler=True)
+    assert not np.allclose(np.stack([t.rot for t in tilted]), np.stack([t.rot for t in paper]))
     own = ev.resolve_tracks("random", 4, 10, 3, aided, run_sampler=True)
     inv = np.concatenate([t.inverted for t in own]).astype(bool)
     assert np.concatenate([t.pos[:, 2] for t in own])[inv].min() >= 1.5

@@ -140,7 +140,8 @@ def random_tracks(count: int, n_waypoints: int = 10, config: Optional[EnvConfig]
 
 
 # Sampler options that are not in the paper (training aids); the paper's random tracks leave them off.
-_TRAINING_ONLY_SAMPLER = {"wp_min_separation": 0.0, "wp_height_inverted_lo": None, "wp_inverted_max_drop": None}
+_TRAINING_ONLY_SAMPLER = {"wp_min_separation": 0.0, "wp_height_inverted_lo": None, "wp_inverted_max_drop": None,
+                          "wp_tilt_share": 0.0}
 
 
 def paper_sampler(config: EnvConfig) -> EnvConfig:
