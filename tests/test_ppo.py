@@ -264,7 +264,7 @@ def _adaptive_update(desired_kl, lr0, epochs, minibatches):
     state = trainer.init(jax.random.PRNGKey(3))
     _, _, data, _ = jax.jit(trainer.rollout)(state.params, state.env_state, state.episodes, jax.random.PRNGKey(4))
     _, opt_state, metrics = jax.jit(trainer.update)(state.params, state.opt_state, data, jax.random.PRNGKey(5))
-    return float(opt_state[1].hyperparams["learning_rate"]), metrics
+    return float(ppo.learning_rate_of(opt_state)), metrics
 
 
 def test_update_adapts_the_learning_rate_once_per_minibatch():

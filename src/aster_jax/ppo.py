@@ -233,6 +233,26 @@ def ppo_loss(networks: Networks, params: PolicyParams, batch: Batch, config: PPO
     return loss, metrics
 
 
+def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
+    """Global-norm clipping, then Adam. With ``desired_kl > 0`` the learning rate lives in
+    Adam's state (``optax.inject_hyperparams``): read it with ``learning_rate_of`` and set it
+    with ``with_learning_rate``, which know this chain's layout."""
+    adam = (optax.inject_hyperparams(optax.adam)(learning_rate=config.learning_rate, eps=1e-5)
+            if config.desired_kl > 0.0 else optax.adam(config.learning_rate, eps=1e-5))
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+
+
+def learning_rate_of(opt_state) -> jax.Array:
+    """The learning rate in a ``make_optimizer`` state built with ``desired_kl > 0``."""
+    return opt_state[1].hyperparams["learning_rate"]
+
+
+def with_learning_rate(opt_state, lr: jax.Array):
+    """``opt_state`` (``make_optimizer``'s, ``desired_kl > 0``) with its learning rate set to ``lr``."""
+    clip_state, adam_state = opt_state
+    return (clip_state, adam_state._replace(hyperparams={**adam_state.hyperparams, "learning_rate": lr}))
+
+
 def adapt_learning_rate(lr: jax.Array, kl: jax.Array, desired_kl: float, factor: float = 1.5,
                         lr_min: float = 1e-5, lr_max: float = 1e-2) -> jax.Array:
     """rsl_rl's adaptive schedule (``schedule="adaptive"``), one minibatch: divide the learning
@@ -297,10 +317,7 @@ class Trainer:
         self.mesh = mesh
         self.demos = demos if config.demo_coef > 0.0 else None
         self.networks = make_networks(config.network)
-        # with desired_kl the learning rate lives in the optimiser state (optax.inject_hyperparams)
-        adam = (optax.inject_hyperparams(optax.adam)(learning_rate=config.learning_rate, eps=1e-5)
-                if config.desired_kl > 0.0 else optax.adam(config.learning_rate, eps=1e-5))
-        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+        self.optimizer = make_optimizer(config)
         self._reset = jax.vmap(env.reset)
         self._step = jax.vmap(env.step)
         self._run_jit: dict[int, Any] = {}
@@ -419,11 +436,8 @@ class Trainer:
             grads, metrics = grad_fn(weights, minibatch, idx)
             metrics["loss/grad_norm"] = optax.tree.norm(grads)
             if cfg.desired_kl > 0.0:  # rsl_rl: adapt on this minibatch's KL before its step
-                clip_state, adam_state = opt_state
-                lr = adapt_learning_rate(adam_state.hyperparams["learning_rate"], metrics["loss/approx_kl"],
-                                         cfg.desired_kl)
-                opt_state = (clip_state, adam_state._replace(
-                    hyperparams={**adam_state.hyperparams, "learning_rate": lr}))
+                lr = adapt_learning_rate(learning_rate_of(opt_state), metrics["loss/approx_kl"], cfg.desired_kl)
+                opt_state = with_learning_rate(opt_state, lr)
                 metrics["loss/learning_rate"] = lr
             updates, opt_state = self.optimizer.update(grads, opt_state, weights)
             return (optax.apply_updates(weights, updates), opt_state), metrics
