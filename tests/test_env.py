@@ -212,6 +212,44 @@ def test_observation_layout_and_scaling():
     np.testing.assert_allclose(o[33:37], [0.1, 0.2, 0.3, 0.4], atol=1e-7)
 
 
+def test_heading_frame_observation():
+    """``obs_frame="heading"``: the layout test's state (gate heading +y_W, psi = 90 deg) by
+    hand: world vectors turned by rot_z(-90 deg), (x, y, z) -> (y, -x, z), R_T^W -> identity,
+    R_B^T and x_l^B as in the world frame. Then the same scene turned about z_W by 37 deg
+    (positions, velocities, attitudes, gates) gives the same observation, and the world
+    frame's does not."""
+    s = reset_1(jax.random.PRNGKey(2))
+    gate = so3.rot_z(jnp.float32(math.pi / 2))
+    rot_B = gate @ so3.rot_x(jnp.float32(math.radians(20.0)))
+    x_q = np.array([1.0, 2.0, 3.0])
+    x_l = x_q + np.asarray(rot_B) @ np.array([0.3, 0.0, -math.sqrt(0.4**2 - 0.3**2)])
+    wp_pos = np.array([[5.0, 2.0, 3.0], [1.0, 6.0, 6.0]])
+    wp_rot = np.stack([np.asarray(gate), np.eye(3)])
+
+    def scene(turn):
+        Rz = np.asarray(so3.rot_z(jnp.float32(turn)))
+        sys = dyn.make_state(P, Rz @ x_q, x_l=Rz @ x_l, v_q=Rz @ np.array([0.5, -1.0, 2.0]),
+                             quat=so3.rot_to_quat(jnp.asarray(Rz @ np.asarray(rot_B), jnp.float32)))
+        return s.pipeline_state.replace(sys=sys, wp_pos=jnp.asarray(wp_pos @ Rz.T, jnp.float32),
+                                        wp_rot=jnp.asarray(Rz[None] @ wp_rot, jnp.float32),
+                                        prev_action=jnp.array([0.1, 0.2, 0.3, 0.4]))
+
+    cfg_h = HOVER_CFG.replace(obs_frame="heading")
+    world, head = np.asarray(observation(HOVER_CFG, scene(0.0))), np.asarray(observation(cfg_h, scene(0.0)))
+    np.testing.assert_allclose(head[0:3], [0.0, -1.0, 0.0], atol=1e-6)  # (4, 0, 0) -> (0, -4, 0), / k_q
+    np.testing.assert_allclose(head[3:6], [1.0, 0.0, 1.0], atol=1e-6)  # (0, 4, 3) -> (4, 0, 3)
+    np.testing.assert_allclose(head[6:9], [-0.2, -0.1, 0.4], atol=1e-6)  # v_q (0.5, -1, 2) -> (-1, -0.5, 2), / 5
+    np.testing.assert_allclose(head[9:21], world[9:21], atol=1e-6)  # R_B^T, x_l^B: frame-free
+    np.testing.assert_allclose(head[21:24], [-0.2, -0.1, 0.4], atol=1e-5)  # v_l (rigid, = v_q)
+    np.testing.assert_allclose(head[24:33], np.eye(3).reshape(9), atol=1e-6)
+    np.testing.assert_allclose(head[33:37], world[33:37])
+    turned = np.asarray(observation(cfg_h, scene(math.radians(37.0))))
+    np.testing.assert_allclose(turned, head, atol=2e-5)
+    assert np.abs(np.asarray(observation(HOVER_CFG, scene(math.radians(37.0)))) - world).max() > 0.1
+    with pytest.raises(ValueError, match="obs_frame"):
+        EnvConfig(obs_frame="body")
+
+
 # ----------------------------------------------------------------------------- episodes
 
 

@@ -331,3 +331,17 @@ def test_cpp_libtorch_check_builds_and_matches_jax(exported, tmp_path):
     np.testing.assert_allclose(report["command_at_zero_action"], [t_max / 2, 0, 0, 0], rtol=1e-6)
     assert report["latency_us"]["median"] < 10_000  # inside the 10 ms control period
     print(f"C++ build and check: {time.perf_counter() - t0:.1f} s")
+
+
+def test_heading_frame_run_exports_its_observation_layout():
+    """A run trained with ``env.obs_frame = "heading"`` gets a sidecar layout whose world
+    vectors and R_T^W are marked as heading-frame ones; sizes and order do not change."""
+    assert export.task_constants(None)["obs_frame"] == "world"
+    assert export.task_constants({"task": "aster", "env": {"obs_frame": "heading"}})["obs_frame"] == "heading"
+    assert export.observation_layout("world") == export.OBSERVATION_LAYOUT
+    head = export.observation_layout("heading")
+    assert [(n, s, k) for n, s, _, _, k, _ in head] == [(n, s, k) for n, s, _, _, k, _ in export.OBSERVATION_LAYOUT]
+    assert {n: f for n, _, f, *_ in head} == {"dx_q1": "H", "dx_q2": "H", "v_q": "H", "R_B^T": "T<-B", "x_l^B": "B",
+                                               "v_l": "H", "R_T^W": "H<-T", "a_prev": "-"}
+    with pytest.raises(export.ExportError, match="obs_frame"):
+        export.observation_layout("body")

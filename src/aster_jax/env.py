@@ -82,6 +82,7 @@ from aster_jax.sparse import sparse_cond
 from aster_jax.dynamics import DynamicsParams, SystemState
 
 OBS_SIZE = 37
+OBS_FRAMES = ("world", "heading")  # EnvConfig.obs_frame
 ACTION_SIZE = 4
 
 # ----------------------------------------------------------------------------- configuration
@@ -110,6 +111,14 @@ class EnvConfig:
     """m/s, per-axis scale of v_q and v_l in the observation (Table I)."""
     k_l: tuple = (0.5, 0.5, 0.5)
     """m, per-axis scale of x_l^B in the observation (Table I)."""
+    obs_frame: str = "world"
+    """frame of the observation's world vectors (dx_q1, dx_q2, v_q, v_l) and of R_T^W:
+    ``"world"`` (the paper's) or ``"heading"`` (not in the paper): the world frame turned
+    about z_W to the current waypoint's heading, ``H = rot_z(psi)`` with psi the heading of
+    x_T's horizontal part, so vectors enter as ``H^T v`` and R_T^W as ``H^T R_T^W``. Gravity
+    is along z_W and the task is the same at every heading, so this observation is the same
+    for two situations that differ by a turn about z_W (``observation``); the policy need
+    not learn each manoeuvre once per gate heading. Still 37 values."""
     sigma_p: float = 3.0
     """1/m, decay of the traversal position reward lambda_1 exp(-sigma_p |dx_q1|) (Table I)."""
     sigma_theta: float = 2.0
@@ -287,6 +296,8 @@ def _validate(cfg: EnvConfig) -> None:
                  "wp_offset_xy", "wp_region_xy", "heading_noise_deg"):
         if not number(getattr(cfg, name)) or getattr(cfg, name) < 0:
             fail(name, "must be a finite number >= 0")
+    if cfg.obs_frame not in OBS_FRAMES:
+        fail("obs_frame", f"must be one of {OBS_FRAMES}")
     if not number(cfg.shaping_attitude) or cfg.shaping_attitude < 0:
         fail("shaping_attitude", "must be a finite number >= 0")
     for name in ("L", "episode_length_s", "shaping_sigma"):
@@ -435,6 +446,13 @@ def reward_smooth(cfg: EnvConfig, action, prev_action) -> jax.Array:
     return -cfg.lambda_3 * jnp.sqrt(jnp.sum(d * d))
 
 
+def heading_frame(wp_rot: jax.Array) -> jax.Array:
+    """``rot_z(psi)`` (3, 3), psi the heading of the waypoint's ``x_T`` projected on the
+    horizontal plane (``EnvConfig.obs_frame = "heading"``); psi = 0 if ``x_T`` is vertical."""
+    x_t = wp_rot[:, 0]
+    return so3.rot_z(jnp.arctan2(x_t[1], x_t[0]))
+
+
 def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
     """The 37 scaled values of the module docstring, for the state ``s``."""
     sys = s.sys
@@ -443,14 +461,16 @@ def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
     k_q = jnp.asarray(cfg.k_q, jnp.float32)
     k_v = jnp.asarray(cfg.k_v, jnp.float32)
     k_l = jnp.asarray(cfg.k_l, jnp.float32)
+    # world vectors enter as H^T v: H = I (the paper's world frame) or the waypoint's heading
+    H_T = heading_frame(rot_T).T if cfg.obs_frame == "heading" else jnp.eye(3, dtype=jnp.float32)
     obs = jnp.concatenate([
-        (s.wp_pos[0] - sys.x_q) / k_q,
-        (s.wp_pos[1] - sys.x_q) / k_q,
-        sys.v_q / k_v,
+        H_T @ (s.wp_pos[0] - sys.x_q) / k_q,
+        H_T @ (s.wp_pos[1] - sys.x_q) / k_q,
+        H_T @ sys.v_q / k_v,
         (rot_T.T @ R).reshape(9),
         (R.T @ (sys.x_l - sys.x_q)) / k_l,
-        sys.v_l / k_v,
-        rot_T.reshape(9),
+        H_T @ sys.v_l / k_v,
+        (H_T @ rot_T).reshape(9),
         s.prev_action,
     ])
     return jnp.nan_to_num(obs, nan=0.0, posinf=1e3, neginf=-1e3)

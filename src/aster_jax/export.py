@@ -70,6 +70,27 @@ OBSERVATION_LAYOUT: tuple[tuple[str, int, str, str, str | None, str], ...] = (
 )
 
 
+_HEADING = ("H = rot_z(psi): the world frame turned about z_W to the heading psi of the next waypoint's "
+            "x_T (its horizontal part), env.obs_frame = 'heading'")
+
+
+def observation_layout(obs_frame: str = "world") -> tuple:
+    """``OBSERVATION_LAYOUT`` for a run's ``env.obs_frame``: ``"world"`` as is; ``"heading"``
+    with the world vectors and R_T^W expressed in the heading frame ``H`` (``env.heading_frame``)."""
+    if obs_frame == "world":
+        return OBSERVATION_LAYOUT
+    if obs_frame != "heading":
+        raise IncompatibleCheckpointError(f"the run's env.obs_frame {obs_frame!r} is not understood")
+    out = []
+    for name, size, frame, unit, key, definition in OBSERVATION_LAYOUT:
+        if frame == "W":
+            frame, definition = "H", f"H^T ({definition}); {_HEADING}"
+        elif frame == "W<-T":
+            frame, definition = "H<-T", f"H^T R_T^W ({definition}); {_HEADING}"
+        out.append((name, size, frame, unit, key, definition))
+    return tuple(out)
+
+
 class ExportError(Exception):
     """A user-facing export problem; the CLI prints it as one line."""
 
@@ -349,7 +370,7 @@ def task_constants(run_config: dict | None) -> dict:
     vec = lambda name, default: tuple(float(v) for v in env.get(name, default))  # noqa: E731
     return {"k_q": vec("k_q", K_Q), "k_v": vec("k_v", K_V), "k_l": vec("k_l", K_L),
             "T_max": float(params.T_max), "omega_max": [float(v) for v in params.omega_max],
-            "rate_hz": 1.0 / float(params.dt),
+            "rate_hz": 1.0 / float(params.dt), "obs_frame": str(env.get("obs_frame", "world")),
             "from": "the run's config (env.k_q, env.k_v, env.k_l, env.dynamics over DynamicsParams.nominal())"
                     if env else "defaults: paper Table I, DynamicsParams.nominal() (the run recorded no env config)"}
 
@@ -469,7 +490,7 @@ def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, f
     net = source.policy.network
     scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"])
     layout, start = [], 0
-    for name, size, frame, unit, key, definition in OBSERVATION_LAYOUT:
+    for name, size, frame, unit, key, definition in observation_layout(consts["obs_frame"]):
         k = consts.get(key) if key else None
         layout.append({"name": name, "index": [start, start + size], "size": size, "frame": frame,
                        "unit": unit if input_units == "physical" or k is None else f"{unit} / {key}",
