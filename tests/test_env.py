@@ -253,6 +253,38 @@ def test_heading_frame_observation():
 # ----------------------------------------------------------------------------- episodes
 
 
+def test_waypoint_timeout_ends_a_stalled_episode_as_a_failure():
+    """``waypoint_timeout_s = 0.05``: hovering without a traversal, the episode ends at its
+    5th step, terminated (not truncated) with -r_bound and ``stalled`` = 1; the default has no
+    such limit. A traversal restarts the count (the timer is the step of the last traversal)."""
+    a = jnp.asarray(HOVER_ACTION)
+    env = AsterEnv(HOVER_CFG.replace(waypoint_timeout_s=0.05))
+    step = jax.jit(env.step)
+    s = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    for _ in range(4):
+        s = step(s, a)
+        assert float(s.done) == 0.0 and float(s.metrics["stalled"]) == 0.0
+    s = step(s, a)
+    assert float(s.done) == 1.0 and float(s.metrics["stalled"]) == 1.0 and float(s.info["truncation"]) == 0.0
+    assert float(s.metrics["terminated"]) == 1.0 and float(s.metrics["crash"]) == 0.0
+    assert float(s.metrics["reward/crash"]) == -HOVER_CFG.r_bound
+    assert float(s.reward) == pytest.approx(-HOVER_CFG.r_bound + float(s.metrics["reward/smooth"]) + float(s.metrics["reward/safe"]))
+    base = jax.jit(AsterEnv(HOVER_CFG).step)
+    s = jax.jit(AsterEnv(HOVER_CFG).reset)(jax.random.PRNGKey(3))
+    for _ in range(5):
+        s = base(s, a)
+    assert float(s.done) == 0.0 and float(s.metrics["stalled"]) == 0.0
+    ps = s.pipeline_state
+    assert int(ps.t_wp) == 0 and int(ps.t) == 5
+    # just behind an upright gate, moving through it at 1 m/s: the traversal sets t_wp = t
+    x_q = np.asarray(ps.wp_pos[0]) - np.array([0.005, 0.0, 0.0])
+    through = ps.replace(sys=dyn.make_state(P, x_q, v_q=[1.0, 0.0, 0.0]), wp_rot=ps.wp_rot.at[0].set(jnp.eye(3)))
+    s = base(s.replace(pipeline_state=through), a)
+    assert float(s.metrics["traversals"]) == 1.0 and int(s.pipeline_state.t_wp) == int(s.pipeline_state.t) == 6
+    with pytest.raises(ValueError, match="waypoint_timeout_s"):
+        EnvConfig(waypoint_timeout_s=0.0)
+
+
 def test_truncation_reports_final_obs_and_fresh_start():
     env = AsterEnv(HOVER_CFG.replace(episode_length_s=0.05))  # 5 steps
     step = jax.jit(env.step)

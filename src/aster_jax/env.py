@@ -147,6 +147,13 @@ class EnvConfig:
     """s, time limit of a training episode (chosen: 1000 steps at 100 Hz; truncation)."""
     p_inverted: float = 0.3
     """probability that a sampled training waypoint is inverted (chosen)."""
+    waypoint_timeout_s: Optional[float] = None
+    """s, opt-in stall limit of TRAINING episodes (not in the paper; None: off): an episode
+    whose current waypoint has not been traversed within this time (since the episode began
+    or the last traversal) ends as a failure, terminated with ``-r_bound`` like a crash and
+    logged as ``stalled``. Without it a policy that cannot yet pass a gate learns to hover
+    in front of it (0 reward until the time limit) rather than attempt it (-r_bound when it
+    fails). Evaluation tracks never use it."""
     wp_offset_xy: float = 2.0
     """m, next waypoint offset U([-w, w]^2) horizontally from the previous one (SPEC §7)."""
     wp_height: tuple = (0.5, 3.0)
@@ -296,6 +303,8 @@ def _validate(cfg: EnvConfig) -> None:
                  "wp_offset_xy", "wp_region_xy", "heading_noise_deg"):
         if not number(getattr(cfg, name)) or getattr(cfg, name) < 0:
             fail(name, "must be a finite number >= 0")
+    if cfg.waypoint_timeout_s is not None and (not number(cfg.waypoint_timeout_s) or cfg.waypoint_timeout_s <= 0):
+        fail("waypoint_timeout_s", "must be None or a positive number of seconds")
     if cfg.obs_frame not in OBS_FRAMES:
         fail("obs_frame", f"must be one of {OBS_FRAMES}")
     if not number(cfg.shaping_attitude) or cfg.shaping_attitude < 0:
@@ -376,6 +385,7 @@ class AsterState:
     prev_action: jax.Array  # (4,) the previous (clipped) action in [-1, 1]
     t: jax.Array  # () int32, steps taken in this episode
     t_limit: jax.Array  # () int32, time limit of this episode in steps
+    t_wp: jax.Array  # () int32, episode step of the last traversal (0 before the first)
     rng: jax.Array  # (2,) uint32 PRNG key, this environment's key chain
     is_hdss: jax.Array  # () bool, this episode started from an HDSS seed
     clock: jax.Array  # () int32, steps of this environment since its first reset (kept across episodes)
@@ -582,10 +592,14 @@ class AsterEnv(brax_base.Env):
         q_out = outside_workspace(sys1.x_q, self._lo, self._hi)
         l_out = outside_workspace(sys1.x_l, self._lo, self._hi)
         crashed = q_out | l_out | ~finite
+        if cfg.waypoint_timeout_s is not None and not self.track_mode:  # static: off by default
+            stalled = ~trav & (s.t + 1 - s.t_wp >= int(round(cfg.waypoint_timeout_s / self.dt))) & ~crashed
+        else:
+            stalled = jnp.zeros((), bool)
         terms = {
             "reward/target": reward_target(cfg, trav, dist, theta),
             "reward/safe": reward_safe(cfg, z_lB),
-            "reward/crash": reward_crash(cfg, crashed),
+            "reward/crash": reward_crash(cfg, crashed | stalled),
             "reward/smooth": reward_smooth(cfg, a, s.prev_action),
         }
         reward = terms["reward/target"] + terms["reward/safe"] + terms["reward/crash"] + terms["reward/smooth"]
@@ -604,7 +618,7 @@ class AsterEnv(brax_base.Env):
 
         # Episode end.
         t1 = s.t + 1
-        terminated = crashed | completed
+        terminated = crashed | completed | stalled
         truncated = (t1 >= s.t_limit) & ~terminated
         done = terminated | truncated
         if cfg.shaping_attitude > 0.0:  # static: no shaping code in the default program
@@ -615,6 +629,7 @@ class AsterEnv(brax_base.Env):
         else:
             terms["reward/shaping"] = jnp.zeros((), jnp.float32)
         s1 = s.replace(sys=sys1, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=n1, prev_action=a, t=t1,
+                       t_wp=jnp.where(trav, t1, s.t_wp),
                        clock=s.clock + 1)
         obs1 = observation(cfg, s1)
         s_out, obs_out = self._auto_reset(done, (s.rng, s.track), (s1, obs1))
@@ -639,6 +654,7 @@ class AsterEnv(brax_base.Env):
             "crash/payload_ground": f32(sys1.x_l[2] < lo[2]),
             "crash/payload_wall": f32(jnp.any(sys1.x_l[:2] < lo[:2]) | jnp.any(sys1.x_l > hi)),
             "crash/nonfinite": f32(~finite),
+            "stalled": f32(stalled),
             "terminated": f32(terminated),
             "truncated": f32(truncated),
             "track_completed": f32(completed),
@@ -665,7 +681,7 @@ class AsterEnv(brax_base.Env):
             "reward/target", "reward/safe", "reward/crash", "reward/smooth", "reward/shaping", "traversals",
             "inverted_traversals", "inverted_traversals_strict", "traversal_dist", "traversal_att_err_deg",
             "payload_above_rotor_time", "cable_slack_time", "speed_per_step", "crash", "crash/quad_ground", "crash/quad_wall",
-            "crash/payload_ground", "crash/payload_wall", "crash/nonfinite", "terminated", "truncated",
+            "crash/payload_ground", "crash/payload_wall", "crash/nonfinite", "stalled", "terminated", "truncated",
             "track_completed", "completion_time",
         )
 
@@ -730,7 +746,7 @@ class AsterEnv(brax_base.Env):
         s = AsterState(
             sys=sys, params=params, wp_pos=wp_pos.astype(jnp.float32), wp_rot=wp_rot.astype(jnp.float32),
             n_traversed=jnp.zeros((), jnp.int32), prev_action=jnp.clip(a_prev, -1.0, 1.0).astype(jnp.float32),
-            t=jnp.zeros((), jnp.int32), t_limit=t_limit, rng=k_next, is_hdss=is_hdss,
+            t=jnp.zeros((), jnp.int32), t_limit=t_limit, t_wp=jnp.zeros((), jnp.int32), rng=k_next, is_hdss=is_hdss,
             clock=jnp.zeros((), jnp.int32), track=track,
         )
         return s, observation(self.cfg, s)
@@ -770,6 +786,7 @@ class AsterEnv(brax_base.Env):
             s = AsterState(sys=sys, params=self.nominal, wp_pos=wp_pos, wp_rot=wp_rot,
                            n_traversed=jnp.zeros((), jnp.int32), prev_action=jnp.clip(a_prev, -1.0, 1.0),
                            t=jnp.zeros((), jnp.int32), t_limit=jnp.asarray(self.episode_steps, jnp.int32),
+                           t_wp=jnp.zeros((), jnp.int32),
                            rng=key_k, is_hdss=jnp.zeros((), bool), clock=jnp.zeros((), jnp.int32))
             return observation(self.cfg, s)
 
