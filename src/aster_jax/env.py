@@ -471,16 +471,19 @@ def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
     k_q = jnp.asarray(cfg.k_q, jnp.float32)
     k_v = jnp.asarray(cfg.k_v, jnp.float32)
     k_l = jnp.asarray(cfg.k_l, jnp.float32)
-    # world vectors enter as H^T v: H = I (the paper's world frame) or the waypoint's heading
-    H_T = heading_frame(rot_T).T if cfg.obs_frame == "heading" else jnp.eye(3, dtype=jnp.float32)
+    if cfg.obs_frame == "heading":  # static: world vectors enter as H^T v (see EnvConfig.obs_frame)
+        H_T = heading_frame(rot_T).T
+        frame = lambda v: H_T @ v  # noqa: E731
+    else:  # the paper's world frame
+        frame = lambda v: v  # noqa: E731
     obs = jnp.concatenate([
-        H_T @ (s.wp_pos[0] - sys.x_q) / k_q,
-        H_T @ (s.wp_pos[1] - sys.x_q) / k_q,
-        H_T @ sys.v_q / k_v,
+        frame(s.wp_pos[0] - sys.x_q) / k_q,
+        frame(s.wp_pos[1] - sys.x_q) / k_q,
+        frame(sys.v_q) / k_v,
         (rot_T.T @ R).reshape(9),
         (R.T @ (sys.x_l - sys.x_q)) / k_l,
-        H_T @ sys.v_l / k_v,
-        (H_T @ rot_T).reshape(9),
+        frame(sys.v_l) / k_v,
+        frame(rot_T).reshape(9),
         s.prev_action,
     ])
     return jnp.nan_to_num(obs, nan=0.0, posinf=1e3, neginf=-1e3)
