@@ -21,20 +21,11 @@ import dataclasses
 import math
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 
-from aster_jax import evaluate
+from aster_jax import evaluate, so3
 from aster_jax import tracks as tr
-
-
-def _rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def tilted_tracks(tracks: list[tr.Track], angle_deg: float, seed: int = 0) -> list[tr.Track]:
@@ -49,7 +40,7 @@ def tilted_tracks(tracks: list[tr.Track], angle_deg: float, seed: int = 0) -> li
         signs = np.where(rng.random(len(rot)) < 0.5, -1.0, 1.0)
         for i in np.flatnonzero(inv):
             psi = math.atan2(rot[i, 1, 0], rot[i, 0, 0])
-            rot[i] = _rot_z(psi) @ _rot_x(signs[i] * math.radians(angle_deg))
+            rot[i] = np.asarray(so3.rot_z(jnp.float32(psi)) @ so3.rot_x(jnp.float32(signs[i] * math.radians(angle_deg))))
         out.append(dataclasses.replace(t, rot=rot))
     return out
 
