@@ -250,6 +250,26 @@ def test_heading_frame_observation():
         EnvConfig(obs_frame="body")
 
 
+def test_expert_mask_is_inverted_gate_or_upside_down_body():
+    """``AsterEnv.expert_mask``: True when the current waypoint (not the next) is inverted or
+    the body's thrust axis points below the horizontal, in both observation frames, for a
+    gate heading 130 deg and bodies tilted 0, 80, 100 and 180 deg about a horizontal axis."""
+    s = reset_1(jax.random.PRNGKey(2)).pipeline_state
+    up = tr.waypoint_rot(jnp.float32(math.radians(130.0)), jnp.asarray(False))
+    inv = tr.waypoint_rot(jnp.float32(math.radians(130.0)), jnp.asarray(True))
+    axis = np.array([0.6, 0.8, 0.0])
+    for frame in ("world", "heading"):
+        cfg = HOVER_CFG.replace(obs_frame=frame)
+        for tilt_deg, down in ((0.0, False), (80.0, False), (100.0, True), (180.0, True)):
+            quat = so3.quat_exp(jnp.asarray(axis * math.radians(tilt_deg), jnp.float32))
+            body = s.replace(sys=s.sys.replace(quat=quat))
+            got = [bool(AsterEnv.expert_mask(observation(cfg, body.replace(wp_rot=jnp.stack([a, b])))))
+                   for a, b in ((up, up), (up, inv), (inv, up), (inv, inv))]
+            assert got == [down, down, True, True], (frame, tilt_deg)
+    obs = jnp.stack([observation(HOVER_CFG, s.replace(wp_rot=jnp.stack([r, up]))) for r in (up, inv, up)])
+    np.testing.assert_array_equal(np.asarray(AsterEnv.expert_mask(obs)), [False, True, False])
+
+
 # ----------------------------------------------------------------------------- episodes
 
 

@@ -209,6 +209,69 @@ def test_demo_config_errors():
         _point_mass(demo_coef=-1.0)
 
 
+def test_expert_loss_equals_hand_computation():
+    nets = make_networks(NetworkConfig(observation_size=5, action_size=2, hidden_sizes=(8,)))
+    student, expert = nets.init(jax.random.PRNGKey(0)), nets.init(jax.random.PRNGKey(3))
+    obs = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (7, 5))
+    mask = np.array([True, False, True, True, False, False, True])
+    a_s = np.tanh(np.asarray(nets.dist_params(student, obs))[:, :2])
+    a_e = np.tanh(np.asarray(nets.dist_params(expert, obs))[:, :2])
+    want = np.sum(((a_s - a_e) ** 2).sum(axis=1)[mask]) / mask.sum()
+    got, share = ppo.expert_loss(nets, student, expert, obs, jnp.asarray(mask))
+    assert float(got) == pytest.approx(want, rel=1e-5) and float(share) == pytest.approx(4 / 7)
+    none, share0 = ppo.expert_loss(nets, student, expert, obs, jnp.zeros(7, bool))
+    assert float(none) == 0.0 and float(share0) == 0.0
+
+
+def _constant_expert(nets, target):
+    """Policy parameters whose deterministic action is ``target`` everywhere (zero kernel,
+    output bias atanh(target))."""
+    params = nets.init(jax.random.PRNGKey(11))
+    out = params.policy["params"]["out"]
+    n = target.shape[0]
+    out = {"kernel": jnp.zeros_like(out["kernel"]), "bias": out["bias"].at[:n].set(jnp.arctanh(target))}
+    return params.replace(policy={"params": {**params.policy["params"], "out": out}})
+
+
+def test_expert_term_pulls_the_masked_states_to_the_expert():
+    """DAgger on the student's own rollout states: where the mask holds (goal to the right,
+    ``obs[0] > 0``) the deterministic action goes to the expert's constant action; elsewhere
+    PPO alone decides and it does not go there."""
+    iterations = 12
+    cfg, env = _point_mass(expert_coef=5.0, total_env_steps=64 * 16 * iterations)
+    cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, observation_size=env.observation_size,
+                                                               action_size=env.action_size))
+    nets = make_networks(cfg.network)
+    target = jnp.array([0.6, -0.7])
+    expert = _constant_expert(nets, target)
+    assert float(jnp.max(jnp.abs(nets.deterministic_action(expert, jnp.ones((3, 4))) - target))) < 1e-6
+    mask = lambda obs: obs[..., 0] > 0.0  # noqa: E731
+    trainer = ppo.Trainer(cfg, env, expert=expert, expert_mask=mask)
+    state, metrics = jax.jit(lambda k: trainer.run_pure(trainer.init(k), iterations))(jax.random.PRNGKey(5))
+    obs = jax.random.uniform(jax.random.PRNGKey(9), (512, env.observation_size), minval=-1.0, maxval=1.0)
+    err = jnp.linalg.norm(trainer.networks.deterministic_action(state.params, obs) - target, axis=1)
+    m = np.asarray(mask(obs))
+    assert float(jnp.mean(err[m])) < 0.15 < 0.5 < float(jnp.mean(err[~m]))
+    dg = metrics["loss/expert"]
+    assert float(dg[-1]) < float(dg[0]) / 4
+    share = np.asarray(metrics["loss/expert_share"])  # goal - x > 0: about half at the start
+    assert 0.3 < share[0] < 0.7 and np.all((share > 0.0) & (share < 1.0))
+
+
+def test_expert_config_errors():
+    cfg, env = _point_mass(expert_coef=1.0)
+    cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, observation_size=env.observation_size,
+                                                               action_size=env.action_size))
+    with pytest.raises(ValueError, match="needs an expert"):
+        ppo.Trainer(cfg, env)
+    other = make_networks(NetworkConfig(observation_size=4, action_size=2, hidden_sizes=(8,))).init(
+        jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="do not match"):
+        ppo.Trainer(cfg, env, expert=other, expert_mask=lambda o: o[..., 0] > 0)
+    with pytest.raises(ValueError, match="expert_coef"):
+        _point_mass(expert_coef=-1.0)
+
+
 def test_correlated_noise_is_a_stationary_ar1_process():
     """AR(1) by hand: from N(0, 1), ``eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t`` stays
     N(0, 1) and its lag-k correlation is beta^k."""

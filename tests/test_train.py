@@ -188,3 +188,35 @@ def test_demo_coef_without_a_bank_is_a_one_line_error(tmp_path):
     with pytest.raises(T.TrainError, match="demo_coef > 0.*transition_bank"):
         T.train(T.preset("smoke"), tmp_path / "run", overrides=["ppo.demo_coef=1.0"], progress=False,
                 tensorboard=False, cache_dir=CACHE)
+
+
+def test_init_policy_starts_a_new_run_from_saved_weights(tmp_path):
+    """``init_policy``: the new run's state at iteration 0 holds the saved policy's weights;
+    a policy of other sizes is a one-line error."""
+    _run(tmp_path / "a")
+    saved = T.load_policy(tmp_path / "a")
+    fresh = T.train(T.preset("point_mass"), tmp_path / "b", overrides=SMALL + ["seed=3"], progress=False,
+                    tensorboard=False, cache_dir=CACHE, max_calls=0)
+    started = T.train(T.preset("point_mass"), tmp_path / "c", overrides=SMALL + ["seed=3", f"init_policy={tmp_path / 'a'}"],
+                      progress=False, tensorboard=False, cache_dir=CACHE, max_calls=0)
+    assert fresh.iterations == started.iterations == 0
+    obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
+    np.testing.assert_array_equal(T.load_policy(tmp_path / "c" / "checkpoints" / "0")(obs), saved(obs))
+    assert not np.allclose(T.load_policy(tmp_path / "b" / "checkpoints" / "0")(obs), saved(obs))
+    with pytest.raises(T.TrainError, match="init_policy: .* other networks .*hidden_sizes"):
+        T.train(T.preset("point_mass"), tmp_path / "d", overrides=SMALL + ["hidden_sizes=16,16", f"init_policy={tmp_path / 'a'}"],
+                progress=False, tensorboard=False, cache_dir=CACHE, max_calls=0)
+    with pytest.raises(T.TrainError, match="init_policy: .*nothing: no such policy"):
+        T.train(T.preset("point_mass"), tmp_path / "e", overrides=SMALL + [f"init_policy={tmp_path / 'nothing'}"],
+                progress=False, tensorboard=False, cache_dir=CACHE, max_calls=0)
+    assert not (tmp_path / "e").exists()  # refused before anything was written
+
+
+def test_expert_coef_needs_an_expert_policy_and_a_mask(tmp_path):
+    with pytest.raises(T.TrainError, match="needs expert_policy"):
+        T.train(T.preset("point_mass"), tmp_path / "a", overrides=SMALL + ["ppo.expert_coef=1.0"], progress=False,
+                tensorboard=False, cache_dir=CACHE)
+    _run(tmp_path / "p")
+    with pytest.raises(T.TrainError, match="point_mass.*no expert_mask"):
+        T.train(T.preset("point_mass"), tmp_path / "b", overrides=SMALL + ["ppo.expert_coef=1.0",
+                f"expert_policy={tmp_path / 'p'}"], progress=False, tensorboard=False, cache_dir=CACHE)

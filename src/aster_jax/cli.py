@@ -94,6 +94,8 @@ _SUBCOMMANDS = {
                  _add_simulate, _run_simulate),
     "train": ("train the ASTER policy with PPO (run directory with config, metrics, checkpoints, policy)",
               _add_train, _run_train),
+    "expert": ("train a closed-loop expert for the inverted gates by gradient through the dynamics "
+               "(for ppo.expert_coef)", _lazy("expert", "add_expert_arguments"), _lazy("expert", "run_expert")),
     "eval": ("fly tracks deterministically with a policy: per-track report and 3D figures",
              _lazy("evaluate", "add_eval_arguments"), _lazy("evaluate", "run_eval")),
     "export": ("export a policy to a torch state_dict, TorchScript and a JSON sidecar for the flight computer",

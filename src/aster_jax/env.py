@@ -17,6 +17,7 @@ Public API
 ``AsterState``        the env's own state (``brax State.pipeline_state``)
 ``observation(cfg, state)``, ``traversal(...)``, ``reward_target``, ``reward_safe``,
 ``reward_crash``, ``reward_smooth``, ``outside_workspace``   the pieces, for tests
+``inverted_flight(obs)`` (``AsterEnv.expert_mask``)   where ``ppo.expert_coef`` applies
 ``wrap_for_brax_training(env, ...)``  ``wrap_env_fn`` for ``brax.training.agents.ppo.train``:
                       vmap + episode bookkeeping, WITHOUT brax's AutoResetWrapper
 
@@ -489,6 +490,28 @@ def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
     return jnp.nan_to_num(obs, nan=0.0, posinf=1e3, neginf=-1e3)
 
 
+def current_gate_inverted(obs: jax.Array) -> jax.Array:
+    """``obs (..., 37)`` -> bool ``(...)``: the current waypoint is inverted (``z_T . z_W < 0``,
+    read from vec(R_T^W)[8], which the heading frame leaves unchanged)."""
+    return obs[..., 24 + 8] < 0.0
+
+
+def body_upside_down(obs: jax.Array) -> jax.Array:
+    """``obs (..., 37)`` -> bool ``(...)``: the thrust axis points below the horizontal
+    (``z_B . z_W = [R_T^W R_B^T]_22 < 0``, from vec(R_T^W) and vec(R_B^T); a turn about z_W
+    leaves it unchanged, so it holds in both observation frames)."""
+    row = obs[..., 24 + 6:24 + 9]  # R_T^W[2, :]
+    col = obs[..., 9 + 2:18:3]  # R_B^T[:, 2]
+    return jnp.sum(row * col, axis=-1) < 0.0
+
+
+def inverted_flight(obs: jax.Array) -> jax.Array:
+    """``AsterEnv.expert_mask``, the states on which ``ppo.expert_coef`` clones the expert:
+    flying toward an inverted waypoint (``current_gate_inverted``) or upside down
+    (``body_upside_down``, e.g. recovering after one)."""
+    return current_gate_inverted(obs) | body_upside_down(obs)
+
+
 def attitude_potential(cfg: EnvConfig, x_q, rot_B, wp_pos, wp_rot) -> jax.Array:
     """The shaping potential (in [0, lambda]) of ``EnvConfig.shaping_attitude``."""
     dist = jnp.sqrt(jnp.sum((x_q - wp_pos) ** 2))
@@ -550,6 +573,8 @@ class AsterEnv(brax_base.Env):
     @property
     def observation_size(self) -> int:
         return OBS_SIZE
+
+    expert_mask = staticmethod(inverted_flight)
 
     @property
     def action_size(self) -> int:

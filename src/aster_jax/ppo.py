@@ -19,6 +19,14 @@ drawn with replacement (the squared distance between the deterministic action an
 demonstrated one). The demonstrations are plain arrays; where they come from is the caller's
 business (``train.py`` asks the env, e.g. ``AsterEnv.demonstrations``).
 
+Optional in-program DAgger: with ``PPOConfig.expert_coef > 0`` and ``Trainer(..., expert=params,
+expert_mask=fn)``, every minibatch adds ``expert_coef * expert_loss``: on the minibatch's own
+rollout observations where ``expert_mask(obs)`` holds, the squared distance between the
+student's deterministic action and the expert's (a frozen policy of the same network
+config). The labels are computed inside the compiled program on the states the student
+itself reaches, so the student is told what to do where it actually goes wrong (DAgger,
+Ross et al. 2011), not only along the expert's own flights as with ``demos``.
+
 Optional temporally correlated exploration: with ``PPOConfig.noise_corr = beta > 0`` the
 standard-normal noise of the action samples follows an AR(1) process over the steps of each
 rollout, ``eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t`` (``eps_0`` and ``xi_t`` standard
@@ -95,6 +103,7 @@ class PPOConfig:
     demo_batch: int = 256  # demonstrations drawn (with replacement) per minibatch
     noise_corr: float = 0.0  # beta of AR(1) exploration noise across the steps of a rollout (0: white)
     desired_kl: float = 0.0  # > 0: rsl_rl's adaptive learning rate toward this KL per minibatch (0: fixed)
+    expert_coef: float = 0.0  # weight of the DAgger term toward ``Trainer(expert=...)`` (0: off)
     network: NetworkConfig = NetworkConfig()
 
     def __post_init__(self):
@@ -110,6 +119,8 @@ class PPOConfig:
             raise ValueError(f"desired_kl must be >= 0 (0: a fixed learning rate), got {self.desired_kl}")
         if not 0.0 <= self.noise_corr < 1.0:
             raise ValueError(f"noise_corr must lie in [0, 1), got {self.noise_corr}")
+        if not self.expert_coef >= 0.0:
+            raise ValueError(f"expert_coef must be >= 0 (0: off), got {self.expert_coef}")
         if not self.demo_coef >= 0.0 or int(self.demo_batch) <= 0:
             raise ValueError(f"demo_coef must be >= 0 and demo_batch positive, got {self.demo_coef}, "
                              f"{self.demo_batch}")
@@ -277,6 +288,17 @@ def demo_loss(networks: Networks, params: PolicyParams, obs: jax.Array, action: 
     return jnp.mean(jnp.sum(d * d, axis=-1))
 
 
+def expert_loss(networks: Networks, params: PolicyParams, expert: PolicyParams, obs: jax.Array,
+                mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """DAgger: the mean over the rows of ``obs (n, obs_size)`` where ``mask (n,)`` holds of
+    ``|tanh(mean(obs)) - tanh(mean_expert(obs))|^2`` (0 when no row does), and the share of
+    rows that hold. The expert's actions are constants (no gradient)."""
+    target = jax.lax.stop_gradient(networks.deterministic_action(expert, obs))
+    d = networks.deterministic_action(params, obs) - target
+    m = mask.astype(jnp.float32)
+    return jnp.sum(m * jnp.sum(d * d, axis=-1)) / jnp.maximum(jnp.sum(m), 1.0), jnp.mean(m)
+
+
 # ----------------------------------------------------------------------------- trainer
 def _weights(params: PolicyParams) -> dict:
     """The trained part of the parameters (the observation statistics are not)."""
@@ -296,7 +318,8 @@ def data_mesh(devices=None) -> Mesh:
 class Trainer:
     """Builds the compiled PPO program for one config and env (see module docstring)."""
 
-    def __init__(self, config: PPOConfig, env: Env, mesh: Mesh | None = None, demos: Demos | None = None):
+    def __init__(self, config: PPOConfig, env: Env, mesh: Mesh | None = None, demos: Demos | None = None,
+                 expert: PolicyParams | None = None, expert_mask: Any = None):
         if env.observation_size != config.network.observation_size or env.action_size != config.network.action_size:
             config = dataclasses.replace(config, network=dataclasses.replace(
                 config.network, observation_size=int(env.observation_size), action_size=int(env.action_size)))
@@ -312,10 +335,21 @@ class Trainer:
                 raise ValueError(f"demonstrations of shapes {demos.obs.shape}, {demos.action.shape} do not "
                                  f"match the env ({config.network.observation_size} observations, "
                                  f"{config.network.action_size} actions)")
+        if config.expert_coef > 0.0:
+            if expert is None or expert_mask is None:
+                raise ValueError("ppo.expert_coef > 0 needs an expert and its mask (Trainer(..., expert=params, "
+                                 "expert_mask=fn))")
+            want = jax.eval_shape(make_networks(config.network).init, jax.ShapeDtypeStruct((2,), jnp.uint32))
+            if jax.tree_util.tree_structure(want) != jax.tree_util.tree_structure(expert) or any(
+                    jnp.shape(a) != jnp.shape(b) for a, b in zip(jax.tree_util.tree_leaves(want),
+                                                       jax.tree_util.tree_leaves(expert))):
+                raise ValueError("the expert's networks do not match ppo.network (same sizes needed)")
         self.config = config
         self.env = env
         self.mesh = mesh
         self.demos = demos if config.demo_coef > 0.0 else None
+        self.expert = expert if config.expert_coef > 0.0 else None
+        self.expert_mask = expert_mask
         self.networks = make_networks(config.network)
         self.optimizer = make_optimizer(config)
         self._reset = jax.vmap(env.reset)
@@ -414,7 +448,7 @@ class Trainer:
                       advantage=advantage, target=target)
         n = cfg.steps_per_iteration
         batch = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), batch)
-        demos = self.demos
+        demos, expert = self.demos, self.expert
 
         def loss_fn(w, b, demo_idx):
             p = _with_weights(params, w)
@@ -423,6 +457,10 @@ class Trainer:
                 bc = demo_loss(nets, p, demos.obs[demo_idx], demos.action[demo_idx])
                 loss = loss + cfg.demo_coef * bc
                 metrics.update({"loss/demo": bc, "loss/total": loss})
+            if expert is not None:  # static: no expert code in the default program
+                dg, share = expert_loss(nets, p, expert, b.obs, self.expert_mask(b.obs))
+                loss = loss + cfg.expert_coef * dg
+                metrics.update({"loss/expert": dg, "loss/expert_share": share, "loss/total": loss})
             return loss, metrics
 
         grad_fn = jax.grad(loss_fn, has_aux=True)

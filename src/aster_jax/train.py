@@ -174,6 +174,8 @@ class TrainConfig:
     iterations_per_call: int = 10  # PPO iterations per compiled call (host reports in between)
     checkpoint_every: int = 5  # calls between checkpoints (also one at the end)
     keep_checkpoints: int = 3
+    init_policy: str = ""  # a saved policy (load_policy's paths) whose weights a new run starts from ("": fresh)
+    expert_policy: str = ""  # the frozen expert of ppo.expert_coef (load_policy's paths)
     ppo: ppo.PPOConfig = ppo.PPOConfig()
     env: Any = None  # the task's config dataclass (EnvConfig / PointMassConfig); None: its defaults
 
@@ -664,8 +666,12 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
         if (run_dir / "config.json").exists() or _checkpoint_steps(run_dir / "checkpoints"):
             raise TrainError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
     env = config.make_env()
-    trainer = ppo.Trainer(config.ppo, env, mesh=ppo.data_mesh(), demos=_demonstrations(config, env))
+    expert, expert_mask = _expert(config, env)
+    trainer = ppo.Trainer(config.ppo, env, mesh=ppo.data_mesh(), demos=_demonstrations(config, env),
+                          expert=expert, expert_mask=expert_mask)
     cfg = trainer.config
+    initial = (_policy_params(config.init_policy, cfg.network, "init_policy")
+               if config.init_policy and resume is None else None)  # read before anything is written
     spi, total_it = cfg.steps_per_iteration, cfg.num_iterations
 
     ckpt_dir = run_dir / "checkpoints"
@@ -702,6 +708,8 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
         future = pool.submit(lambda: trainer.compiled_run(n0).lower(abstract).compile())
         if state is None:
             state = trainer.init_sharded(key)
+            if initial is not None:
+                state = _with_initial_policy(state, initial)
             jax.block_until_ready(state)
         compiled[n0] = future.result()
     compile_s = time.perf_counter() - t0  # includes running init (resetting the envs): small
@@ -781,6 +789,45 @@ def _demonstrations(config: TrainConfig, env: Env) -> ppo.Demos | None:
     except ValueError as e:
         raise TrainError(f"ppo.demo_coef > 0: {_one_line(e)}") from None
     return ppo.Demos(obs=jnp.asarray(obs, jnp.float32), action=jnp.asarray(action, jnp.float32))
+
+
+def _policy_params(path: str, network: NetworkConfig, what: str) -> PolicyParams:
+    """The parameters of the saved policy at ``path`` (``load_policy``), which must have
+    ``network``'s sizes; TrainError otherwise."""
+    if not Path(path).exists():
+        raise TrainError(f"{what}: {path}: no such policy (a run directory, its policy/ folder or a checkpoint)")
+    try:
+        policy = load_policy(path)
+    except TrainError as e:
+        raise TrainError(f"{what}: {e}") from None
+    mine, theirs = dataclasses.asdict(network), dataclasses.asdict(policy.network)
+    diff = sorted(k for k in mine if k != "init_std" and mine[k] != theirs.get(k))
+    if diff:
+        raise TrainError(f"{what}: {path} has other networks ({', '.join(f'{k}={theirs.get(k)}' for k in diff)}) "
+                         f"than this run ({', '.join(f'{k}={mine[k]}' for k in diff)})")
+    return policy.params
+
+
+def _with_initial_policy(state: ppo.TrainState, params: PolicyParams) -> ppo.TrainState:
+    """``state`` with the policy and value weights (and observation statistics) ``params`` of
+    ``TrainConfig.init_policy``, placed like the fresh ones."""
+    params = jax.tree_util.tree_map(lambda new, old: jax.device_put(jnp.asarray(new, old.dtype), old.sharding),
+                                    params, state.params)
+    return state.replace(params=params)
+
+
+def _expert(config: TrainConfig, env: Env):
+    """``(expert params, mask)`` for ``ppo.expert_coef > 0`` (``TrainConfig.expert_policy`` and
+    the env's ``expert_mask``); ``(None, None)`` otherwise."""
+    if config.ppo.expert_coef <= 0.0:
+        return None, None
+    if not config.expert_policy:
+        raise TrainError("ppo.expert_coef > 0 needs expert_policy=PATH (a saved policy)")
+    if not hasattr(env, "expert_mask"):
+        raise TrainError(f"ppo.expert_coef > 0: task {config.task!r} has no expert_mask")
+    network = dataclasses.replace(config.ppo.network, observation_size=int(env.observation_size),
+                                  action_size=int(env.action_size))
+    return _policy_params(config.expert_policy, network, "expert_policy"), env.expert_mask
 
 
 def _get(config, path: str):

@@ -1,0 +1,87 @@
+"""The gradient-trained expert (aster_jax.expert): its cost by hand, its cases, and a short
+training run end to end (files, reload, the CLI's errors)."""
+
+import json
+import math
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from aster_jax import expert as X
+from aster_jax import so3, train
+from aster_jax import tracks as tr
+from aster_jax.env import EnvConfig
+
+SHIPPED = "results/policy"
+
+
+def test_gate_cost_by_hand():
+    gate_pos = jnp.array([1.0, 2.0, 1.5])
+    gate_rot = tr.waypoint_rot(jnp.float32(0.0), jnp.asarray(True))  # inverted, x_T = +x_W
+    v = jnp.array([2.0, 0.0, 0.0])
+    assert float(X.gate_cost(gate_pos, v, gate_rot, gate_pos, gate_rot, 0.5)) == pytest.approx(0.0, abs=1e-6)
+    # 0.1 m off, body yawed 90 deg from the gate frame, moving 0.5 m/s along x_T and 2 m/s down
+    R = gate_rot @ so3.rot_z(jnp.float32(math.pi / 2))
+    got = X.gate_cost(gate_pos + jnp.array([0.0, 0.1, 0.0]), jnp.array([0.5, 0.0, -2.0]), R, gate_pos, gate_rot, 0.5)
+    want = 0.1**2 / 0.2**2 + (1.0 - 0.0) / (1.0 - math.cos(0.3)) + 0.5**2 + 0.5 * 2.0**2
+    assert float(got) == pytest.approx(want, rel=1e-5)
+
+
+def test_cases_start_at_an_upright_gate_or_hovering_before_an_inverted_one():
+    cfg = X.ExpertConfig(hover_share=0.3)
+    env_cfg = EnvConfig()
+    sp = tr.SamplerParams.from_config(env_cfg)
+    cases = jax.vmap(lambda k: X.sample_case(k, env_cfg.dynamics_params(), sp, cfg))(
+        jax.random.split(jax.random.PRNGKey(0), 400))
+    hover = np.asarray(cases.hover)
+    assert 0.24 < hover.mean() < 0.36
+    np.testing.assert_allclose(np.asarray(cases.problem.gate_rot[:, 2, 2]), -1.0, atol=1e-6)  # all inverted
+    v = np.linalg.norm(np.asarray(cases.problem.state.v_q), axis=1)
+    assert np.all(v[hover] == 0.0) and np.all((v[~hover] >= 1.0 - 1e-5) & (v[~hover] <= 4.0 + 1e-5))
+    # hover cases start 1 m behind the gate (horizontally), gate cases at the upright gate
+    d = np.asarray(cases.problem.gate_pos - cases.problem.state.x_q)
+    np.testing.assert_allclose(np.linalg.norm(d[hover][:, :2], axis=1), 1.0, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(cases.problem.prev_pos)[~hover], np.asarray(cases.problem.state.x_q)[~hover],
+                               atol=1e-6)
+    ls = np.asarray(cases.params.l)
+    assert ls.min() >= 0.4 * 0.8 - 1e-6 and ls.max() <= 0.4 * 1.2 + 1e-6 and ls.std() > 0.02
+
+
+def test_config_errors():
+    with pytest.raises(ValueError, match="hover_share"):
+        X.ExpertConfig(hover_share=1.5)
+    with pytest.raises(ValueError, match="after_steps"):
+        X.ExpertConfig(eval_steps=50, after_steps=60)
+    with pytest.raises(ValueError, match="batch"):
+        X.ExpertConfig(batch=0)
+
+
+def test_train_expert_end_to_end(tmp_path):
+    """Two Adam steps from the shipped policy: the expert folder holds a policy that loads,
+    the run's config.json and expert.json with a report per eval; the cases of pass_rate
+    are the ones train_expert reports."""
+    cfg = X.ExpertConfig(iterations=2, batch=4, horizon_steps=30, eval_cases=8, eval_steps=40, after_steps=10,
+                         eval_every=1)
+    last = X.train_expert(SHIPPED, tmp_path / "e", cfg, progress=False)
+    meta = json.loads((tmp_path / "e" / "expert.json").read_text())
+    assert [r["iteration"] for r in meta["reports"]] == [0, 1, 2] and meta["config"]["batch"] == 4
+    assert (tmp_path / "e" / "config.json").read_text() == open("results/policy/config.json").read()
+    expert = train.load_policy(tmp_path / "e")
+    start = train.load_policy(SHIPPED)
+    obs = np.random.default_rng(0).normal(size=(3, 37)).astype(np.float32)
+    delta = np.abs(np.asarray(expert(obs)) - np.asarray(start(obs))).max()
+    assert 0.0 < delta < 0.1  # two small steps away from the start
+    assert 0.0 <= last["pass_gate"] <= 1.0
+
+
+def test_cli_refuses_a_missing_policy_in_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "aster_jax.cli", "expert", str(tmp_path / "none"), "--out",
+                           str(tmp_path / "e")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ") and "no such policy" in last
+    assert not (tmp_path / "e").exists()
