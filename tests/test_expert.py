@@ -85,3 +85,24 @@ def test_cli_refuses_a_missing_policy_in_one_line(tmp_path):
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("error: ") and "no such policy" in last
     assert not (tmp_path / "e").exists()
+
+
+def test_sigterm_saves_the_expert_so_far(tmp_path):
+    """``aster-jax expert`` stopped by SIGTERM mid-training exits 130 and leaves a loadable
+    policy and an expert.json that records the interruption."""
+    import signal
+
+    out = tmp_path / "e"
+    proc = subprocess.Popen([sys.executable, "-m", "aster_jax.cli", "expert", SHIPPED, "--out", str(out),
+                             "--iterations", "100000", "--eval-every", "1", "--batch", "4",
+                             "--horizon-steps", "20", "--eval-cases", "8", "--eval-steps", "40", "--after-steps", "10"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for want in (0, 1):  # reports 0 and 1: both programs compiled, training under way
+        line = proc.stdout.readline()
+        assert line.startswith(f"expert: iteration {want}/100000"), line
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    meta = json.loads((out / "expert.json").read_text())
+    assert meta["reports"][-1]["interrupted"] is True and meta["reports"][-1]["iteration"] >= 1
+    assert train.load_policy(out).network.observation_size == 37

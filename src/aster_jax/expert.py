@@ -198,7 +198,8 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     frame, sampler, vehicle) and save it to ``out`` (a policy folder plus the run's
     ``config.json``, so ``aster-jax eval out`` and ``expert_policy=out`` work), with
     ``expert.json`` (settings and the pass rates every ``eval_every`` iterations). Saved
-    every ``eval_every`` iterations and on interruption. Returns the last report."""
+    every ``eval_every`` iterations and on interruption (Ctrl-C or SIGTERM: ``expert.json``
+    then ends with ``{"iteration": N, "interrupted": true}``). Returns the last report."""
     from aster_jax import evaluate, train
     from aster_jax.networks import make_networks
 
@@ -241,6 +242,12 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
         (out / "expert.json").write_text(json.dumps({"start_policy": str(policy), "config": dataclasses.asdict(cfg),
                                                      "reports": reports}, indent=2))
 
+    import signal
+    import threading
+
+    from aster_jax.train import _raise_interrupt  # SIGTERM -> KeyboardInterrupt, as train does
+    main_thread = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
     theta = loaded.params.policy
     opt_state = opt.init(theta)
     key = jax.random.PRNGKey(cfg.seed)
@@ -257,6 +264,9 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     except KeyboardInterrupt:
         save(theta, reports + [{"iteration": it, "interrupted": True}])
         raise
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     if not np.isfinite(float(loss)):
         raise FloatingPointError("expert training diverged (non-finite loss)")
     return reports[-1]
