@@ -1,11 +1,15 @@
 """Copy a finished training run's policy into the repository with its curves and provenance.
 
     .venv/bin/python benchmarks/ship_policy.py RUN_DIR [--out results/policy] [--log RUN.log ...]
+        [--earlier STAGE_RUN_DIR ...]
 
 Writes ``OUT/policy/`` (the policy as ``aster-jax train`` saved it: ``network.json``,
 ``versions.json``, orbax ``params``), ``OUT/config.json`` (the resolved training config),
 ``OUT/metrics.csv`` (every 10th iteration of the run's metrics), ``OUT/training_curves.png``
 and ``OUT/TRAINING.md`` (command, seed, env-steps, wall time, final metrics).
+``--earlier`` names earlier PPO stages whose weights RUN_DIR started from
+(``init_policy``): the curves then show them first, RUN_DIR's env-steps offset by theirs,
+with a dashed line where each stage ends (``metrics.csv`` stays RUN_DIR's own).
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("results/policy"))
     ap.add_argument("--log", type=Path, nargs="*", default=[], help="training logs (for compile/train time)")
     ap.add_argument("--command", default="", help="the training command(s), for TRAINING.md")
+    ap.add_argument("--earlier", type=Path, nargs="*", default=[],
+                    help="earlier PPO stages (run directories), in order, plotted before RUN")
     args = ap.parse_args()
 
     out = args.out
@@ -48,16 +54,31 @@ def main() -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    steps = np.array([float(r["env_steps"]) for r in rows])
+    stages, offset = [], 0.0
+    for run in args.earlier:
+        earlier = list(csv.DictReader(open(run / "metrics.csv")))
+        stages.append((offset, earlier))
+        offset += float(earlier[-1]["env_steps"])
+    stages.append((offset, rows))
+    plot_rows = [r for _, rs in stages for r in rs]
+    steps = np.concatenate([off + np.array([float(r["env_steps"]) for r in rs]) for off, rs in stages])
     fig, axes = plt.subplots(1, len(CURVES), figsize=(4.4 * len(CURVES), 3.4))
     for ax, (key, label) in zip(axes, CURVES):
-        y = np.array([float(r[key]) if r.get(key) not in (None, "", "nan") else np.nan for r in rows])
-        k = max(len(y) // 100, 1)  # moving average over ~1 % of the run
-        smooth = np.convolve(np.nan_to_num(y), np.ones(k) / k, mode="valid")
+        y = np.array([float(r[key]) if r.get(key) not in (None, "", "nan") else np.nan for r in plot_rows])
+        k = max(len(y) // 100, 1)  # moving average over ~1 % of the run, within each stage
         ax.plot(steps, y, color="0.8", lw=0.6)
-        ax.plot(steps[k - 1:], smooth, color="C0")
+        start = 0
+        for _, rs in stages:
+            seg = slice(start, start + len(rs))
+            start += len(rs)
+            if len(rs) >= k:
+                smooth = np.convolve(np.nan_to_num(y[seg]), np.ones(k) / k, mode="valid")
+                ax.plot(steps[seg][k - 1:], smooth, color="C0")
+        for off, _ in stages[1:]:
+            ax.axvline(off, color="0.4", ls="--", lw=0.8)
         ax.set(xlabel="env steps", title=label)
-    fig.suptitle(f"training curves: {args.run.name}")
+    names = [r.name for r in args.earlier] + [args.run.name]
+    fig.suptitle("training curves: " + " -> ".join(names) + (" (dashed: next stage)" if args.earlier else ""))
     fig.tight_layout()
     fig.savefig(out / "training_curves.png", dpi=110)
     plt.close(fig)
