@@ -1,6 +1,7 @@
 """The gradient-trained expert (aster_jax.expert): its cost by hand, its cases, and a short
 training run end to end (files, reload, the CLI's errors)."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -106,3 +107,45 @@ def test_sigterm_saves_the_expert_so_far(tmp_path):
     meta = json.loads((out / "expert.json").read_text())
     assert meta["reports"][-1]["interrupted"] is True and meta["reports"][-1]["iteration"] >= 1
     assert train.load_policy(out).network.observation_size == 37
+
+
+def test_w_exit_charges_the_first_exit_once_per_step_left():
+    """A policy that cuts the thrust (constant action tanh(-10)) falls out of the workspace
+    from a hover at 1 m. The loss with ``w_exit`` exceeds the one without by exactly w_exit x
+    (steps left after the first exit) x (floor and above penalties there), recomputed here
+    from a plain rollout of ``dynamics.step`` with the same action."""
+    from aster_jax import dynamics as dyn
+    from aster_jax import env as E
+    from aster_jax.networks import make_networks
+
+    env_cfg = EnvConfig()
+    loaded = train.load_policy(SHIPPED)
+    nets = make_networks(loaded.network)
+    theta = jax.tree_util.tree_map(lambda x: x, loaded.params.policy)
+    out_layer = theta["params"]["out"]
+    theta["params"]["out"] = {"kernel": jnp.zeros_like(out_layer["kernel"]), "bias": jnp.full_like(out_layer["bias"], -10.0)}
+    cfg = X.ExpertConfig(hover_share=1.0, horizon_steps=120)
+    case = X.sample_case(jax.random.PRNGKey(3), env_cfg.dynamics_params(), tr.SamplerParams.from_config(env_cfg), cfg)
+    x0 = case.problem.state.x_q.at[2].set(1.0)
+    case = case.replace(problem=case.problem.replace(state=dyn.hover_state(case.params, x0)))
+    key = jax.random.PRNGKey(0)
+    loss = {w: float(X.case_loss(nets, env_cfg, theta, case, key, 0.0, 120, dataclasses.replace(cfg, w_exit=w))[0])
+            for w in (0.0, 1.0, 2.5)}
+
+    step = jax.jit(dyn.step)
+    a = jnp.tanh(jnp.full((4,), -10.0))
+    lo, hi = jnp.asarray(env_cfg.workspace_lo), jnp.asarray(env_cfg.workspace_hi)
+    s = case.problem.state
+    for t in range(120):
+        s = step(case.params, s, a)
+        if bool(E.outside_workspace(s.x_q, lo, hi) | E.outside_workspace(s.x_l, lo, hi)):
+            break
+    else:
+        pytest.fail("the falling vehicle never left the workspace")
+    z_q, z_l = float(s.x_q[2]), float(s.x_l[2])
+    up = np.asarray(so3.quat_to_rot(s.quat))[:, 2]
+    penalty = (cfg.w_floor * (max(0.35 - z_q, 0.0) ** 2 + max(0.25 - z_l, 0.0) ** 2)
+               + cfg.w_above * max(float(up @ np.asarray(s.x_l - s.x_q)), 0.0) ** 2)
+    assert 10 < t < 60 and penalty > 1.0  # a fall from 1 m: the payload is at the floor within ~0.4 s
+    assert loss[1.0] - loss[0.0] == pytest.approx((120 - 1 - t) * penalty, rel=1e-3)
+    assert loss[2.5] - loss[0.0] == pytest.approx(2.5 * (120 - 1 - t) * penalty, rel=1e-3)

@@ -17,7 +17,9 @@ back-propagation through time (an analytic policy gradient, as brax's ``apg`` ag
   below 1 m/s and, weighted by ``w_vz``, downward speed: a pass near the top of the arc is
   one the vehicle can pull out of), plus penalties on the floor, on the payload above the
   rotor plane and on action changes; every term stops at the first step out of the
-  workspace;
+  workspace. Stopping there makes an early exit cheap (a dive to the ground ends the floor
+  penalty); ``w_exit > 0`` charges the exit step's floor and above penalties once more for
+  each step left in the horizon, times ``w_exit`` (0: off, as the recorded E3);
 * Adam on the MLP weights (global-norm clipping), a fresh batch of cases per step.
 
 ``pass_rate`` applies the environment's own traversal test (``env.traversal``: plane
@@ -75,6 +77,7 @@ class ExpertConfig:
     w_floor: float = 100.0  # 1/m^2, quadrotor below 0.35 m, payload below 0.25 m
     w_above: float = 10.0  # 1/m^2, payload above the rotor plane
     w_smooth: float = 0.1  # squared action change
+    w_exit: float = 0.0  # the floor and above penalties of the first step out of the workspace, counted again for each step left
     eval_cases: int = 512  # held-out cases of pass_rate (fixed key)
     eval_steps: int = 200  # control steps flown per case in pass_rate
     after_steps: int = 60  # steps both bodies must stay in the workspace after the pass
@@ -167,6 +170,10 @@ def case_loss(nets, env_cfg: E.EnvConfig, theta, case: Case, key: jax.Array, noi
     cost = jnp.where(alive, jnp.nan_to_num(cost, nan=1e3, posinf=1e3), 1e3)
     loss = (-jax.nn.logsumexp(-cost) + jnp.sum(alive * (cfg.w_floor * floor + cfg.w_above * above
                                                          + cfg.w_smooth * smooth)))
+    if cfg.w_exit:  # the first exit step's penalties, once more per step left
+        exit_penalty = jnp.nan_to_num(cfg.w_floor * floor + cfg.w_above * above, nan=1e3, posinf=1e3)
+        steps_left = (n_steps - 1 - jnp.arange(n_steps)).astype(exit_penalty.dtype)
+        loss = loss + cfg.w_exit * jnp.sum(jnp.where(alive & out, steps_left * exit_penalty, 0.0))
     t_pass = jnp.argmax(trav)
     early_out = jnp.any(out & (jnp.arange(n_steps) <= t_pass + cfg.after_steps))
     passed = jnp.any(trav) & ~early_out & (t_pass + cfg.after_steps < n_steps)
