@@ -293,8 +293,13 @@ def expert_loss(networks: Networks, params: PolicyParams, expert: PolicyParams, 
     """DAgger: the mean over the rows of ``obs (n, obs_size)`` where ``mask (n,)`` holds of
     ``|tanh(mean(obs)) - tanh(mean_expert(obs))|^2`` (0 when no row does), and the share of
     rows that hold. The expert's actions are constants (no gradient)."""
-    target = jax.lax.stop_gradient(networks.deterministic_action(expert, obs))
-    d = networks.deterministic_action(params, obs) - target
+    return _masked_imitation(networks, params, obs, networks.deterministic_action(expert, obs), mask)
+
+
+def _masked_imitation(networks: Networks, params: PolicyParams, obs: jax.Array, target: jax.Array,
+                      mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``expert_loss`` with the expert's actions ``target (n, act_size)`` given."""
+    d = networks.deterministic_action(params, obs) - jax.lax.stop_gradient(target)
     m = mask.astype(jnp.float32)
     return jnp.sum(m * jnp.sum(d * d, axis=-1)) / jnp.maximum(jnp.sum(m), 1.0), jnp.mean(m)
 
@@ -449,8 +454,13 @@ class Trainer:
         n = cfg.steps_per_iteration
         batch = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), batch)
         demos, expert = self.demos, self.expert
+        # The expert's labels and the mask depend only on the rollout: once per iteration,
+        # shuffled into the minibatches with the batch (None without an expert).
+        labels = ((nets.deterministic_action(expert, batch.obs), self.expert_mask(batch.obs))
+                  if expert is not None else None)
 
         def loss_fn(w, b, demo_idx):
+            b, labels = b
             p = _with_weights(params, w)
             loss, metrics = ppo_loss(nets, p, b, cfg)
             if demos is not None:
@@ -458,7 +468,7 @@ class Trainer:
                 loss = loss + cfg.demo_coef * bc
                 metrics.update({"loss/demo": bc, "loss/total": loss})
             if expert is not None:  # static: no expert code in the default program
-                dg, share = expert_loss(nets, p, expert, b.obs, self.expert_mask(b.obs))
+                dg, share = _masked_imitation(nets, p, b.obs, *labels)
                 loss = loss + cfg.expert_coef * dg
                 metrics.update({"loss/expert": dg, "loss/expert_share": share, "loss/total": loss})
             return loss, metrics
@@ -484,7 +494,8 @@ class Trainer:
             key_epoch, idx = xs
             perm = jax.random.permutation(key_epoch, n)
             minibatches = jax.tree_util.tree_map(
-                lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]), batch)
+                lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]),
+                (batch, labels))
             minibatches = self._constrain(minibatches, 1)
             return jax.lax.scan(minibatch_step, carry, (minibatches, idx))
 
