@@ -79,6 +79,30 @@ def test_train_expert_end_to_end(tmp_path):
     assert 0.0 <= last["pass_gate"] <= 1.0
 
 
+def test_keep_best_saves_the_policy_of_the_best_report(tmp_path):
+    """``keep="best"``: policy/ holds the weights of the report with the highest held-out
+    share (ties: the earlier). Here three large Adam steps lose the start's passes (40 % of
+    the gate cases), so the best is the start itself, not what ``keep="last"`` saves."""
+    kw = dict(iterations=3, batch=4, horizon_steps=30, eval_cases=16, eval_steps=120, after_steps=10, eval_every=1,
+              learning_rate=1e-2, hover_share=0.5)
+    best = X.train_expert(SHIPPED, tmp_path / "b", X.ExpertConfig(keep="best", **kw), progress=False)
+    last = X.train_expert(SHIPPED, tmp_path / "l", X.ExpertConfig(**kw), progress=False)
+    meta = json.loads((tmp_path / "b" / "expert.json").read_text())
+    reports = meta["reports"]
+    assert [r["gate_cases"] + r["hover_cases"] for r in reports] == [16] * 4
+    share = [(r["pass_gate"] * r["gate_cases"] + r["pass_hover"] * r["hover_cases"]) / 16 for r in reports]
+    assert share[0] > 0.1 and max(share[1:]) < share[0]  # the situation this test is about
+    assert meta["best_iteration"] == best["iteration"] == 0 and last["iteration"] == 3
+    untimed = lambda rs: [{k: v for k, v in r.items() if k != "seconds"} for r in rs]  # noqa: E731
+    assert untimed(reports) == untimed(json.loads((tmp_path / "l" / "expert.json").read_text())["reports"])
+    obs = np.random.default_rng(1).normal(size=(5, 37)).astype(np.float32)
+    act = lambda p: np.asarray(train.load_policy(p)(obs))  # noqa: E731
+    np.testing.assert_array_equal(act(tmp_path / "b"), act(SHIPPED))
+    assert np.abs(act(tmp_path / "l") - act(SHIPPED)).max() > 1e-3
+    with pytest.raises(ValueError, match="keep"):
+        X.ExpertConfig(keep="first")
+
+
 def test_cli_refuses_a_missing_policy_in_one_line(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "aster_jax.cli", "expert", str(tmp_path / "none"), "--out",
                            str(tmp_path / "e")], capture_output=True, text=True, timeout=120)

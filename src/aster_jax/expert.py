@@ -82,6 +82,7 @@ class ExpertConfig:
     eval_steps: int = 200  # control steps flown per case in pass_rate
     after_steps: int = 60  # steps both bodies must stay in the workspace after the pass
     eval_every: int = 200  # iterations between pass_rate reports and saves
+    keep: str = "last"  # which policy policy/ holds: "last" (as the recorded E3) or "best" (highest held-out pass share)
     seed: int = 0
 
     def __post_init__(self):
@@ -92,6 +93,8 @@ class ExpertConfig:
             raise ValueError(f"ExpertConfig.hover_share must lie in [0, 1], got {self.hover_share}")
         if self.after_steps >= self.eval_steps:
             raise ValueError("ExpertConfig.after_steps must be shorter than eval_steps")
+        if self.keep not in ("last", "best"):
+            raise ValueError(f"ExpertConfig.keep must be 'last' or 'best', got {self.keep!r}")
 
 
 @struct.dataclass
@@ -206,7 +209,10 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     ``config.json``, so ``aster-jax eval out`` and ``expert_policy=out`` work), with
     ``expert.json`` (settings and the pass rates every ``eval_every`` iterations). Saved
     every ``eval_every`` iterations and on interruption (Ctrl-C or SIGTERM: ``expert.json``
-    then ends with ``{"iteration": N, "interrupted": true}``). Returns the last report."""
+    then ends with ``{"iteration": N, "interrupted": true}``). ``cfg.keep = "best"`` saves
+    the policy only when its report beats every earlier one (``held_out_share``; the start,
+    iteration 0, counts; ties keep the earlier), and ``expert.json`` names it as
+    ``best_iteration``. Returns the report of the saved policy (the last one, or the best)."""
     from aster_jax import evaluate, train
     from aster_jax.networks import make_networks
 
@@ -237,17 +243,30 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
 
     def report(theta, it, seconds):
         _, passed, hover = jax.device_get(evaluate_jit(theta))
-        r = {"iteration": it, "seconds": round(seconds, 1), "pass_gate": float(passed[~hover].mean()),
-             "pass_hover": float(passed[hover].mean()) if hover.any() else float("nan")}
+        r = {"iteration": it, "seconds": round(seconds, 1),
+             "pass_gate": float(passed[~hover].mean()) if (~hover).any() else float("nan"),
+             "pass_hover": float(passed[hover].mean()) if hover.any() else float("nan"),
+             "gate_cases": int((~hover).sum()), "hover_cases": int(hover.sum())}
         if progress:
             print(f"expert: iteration {it}/{cfg.iterations}  passed: gate cases {r['pass_gate']:.1%}, "
                   f"hover cases {r['pass_hover']:.1%}  ({seconds:.0f} s)", flush=True)
         return r
 
+    best = {"iteration": None, "share": -1.0, "report": None}
+
     def save(theta, reports):
-        train.save_policy(out / "policy", loaded.network, loaded.params.replace(policy=theta))
-        (out / "expert.json").write_text(json.dumps({"start_policy": str(policy), "config": dataclasses.asdict(cfg),
-                                                     "reports": reports}, indent=2))
+        r = reports[-1]
+        if cfg.keep == "last" or (not r.get("interrupted") and held_out_share(r) > best["share"]):
+            train.save_policy(out / "policy", loaded.network, loaded.params.replace(policy=theta))
+            if not r.get("interrupted"):
+                best.update(iteration=r["iteration"], share=held_out_share(r), report=r)
+        meta = {"start_policy": str(policy), "config": dataclasses.asdict(cfg), "reports": reports}
+        if cfg.keep == "best":
+            meta["best_iteration"] = best["iteration"]
+        (out / "expert.json").write_text(json.dumps(meta, indent=2))
+
+    def held_out_share(r):  # passed share of all held-out cases, gate and hover together
+        return (np.nan_to_num(r["pass_gate"]) * r["gate_cases"] + np.nan_to_num(r["pass_hover"]) * r["hover_cases"]) / cfg.eval_cases
 
     import signal
     import threading
@@ -260,6 +279,8 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     key = jax.random.PRNGKey(cfg.seed)
     t0 = time.perf_counter()
     reports = [report(theta, 0, 0.0)]
+    if cfg.keep == "best":
+        save(theta, reports)  # the start is the best so far
     it = 0
     try:
         while it < cfg.iterations:
@@ -276,7 +297,7 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
             signal.signal(signal.SIGTERM, old_term)
     if not np.isfinite(float(loss)):
         raise FloatingPointError("expert training diverged (non-finite loss)")
-    return reports[-1]
+    return best["report"]
 
 
 # ============================================================================ command line
@@ -308,6 +329,6 @@ def run_expert(args) -> int:
     except KeyboardInterrupt:
         print(f"interrupted; the expert so far is in {args.out}", file=sys.stderr)
         return 130
-    print(f"expert: {Path(args.out) / 'policy'}  passed: gate cases {last['pass_gate']:.1%}, "
+    print(f"expert: {Path(args.out) / 'policy'} (iteration {last['iteration']})  passed: gate cases {last['pass_gate']:.1%}, "
           f"hover cases {last['pass_hover']:.1%}")
     return 0
