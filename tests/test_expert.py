@@ -173,3 +173,51 @@ def test_w_exit_charges_the_first_exit_once_per_step_left():
     assert 10 < t < 60 and penalty > 1.0  # a fall from 1 m: the payload is at the floor within ~0.4 s
     assert loss[1.0] - loss[0.0] == pytest.approx((120 - 1 - t) * penalty, rel=1e-3)
     assert loss[2.5] - loss[0.0] == pytest.approx(2.5 * (120 - 1 - t) * penalty, rel=1e-3)
+
+
+def test_w_next_adds_the_soft_minimum_toward_the_next_gate_after_the_pass():
+    """A constant hover command carries a vehicle moving at 2 m/s along x through an upright
+    gate 0.5 m ahead. The loss with ``w_next`` exceeds the one without by w_next x the soft
+    minimum of ``gate_cost`` toward the next waypoint over the steps after the crossing,
+    recomputed from a plain rollout of ``dynamics.step`` (pass step found by the plane
+    crossing x = 0.5 m); without a pass the term is 0."""
+    from aster_jax import dynamics as dyn
+    from aster_jax.networks import make_networks
+
+    env_cfg = EnvConfig()
+    loaded = train.load_policy(SHIPPED)
+    nets = make_networks(loaded.network)
+    cfg = X.ExpertConfig(hover_share=1.0)
+    case = X.sample_case(jax.random.PRNGKey(3), env_cfg.dynamics_params(), tr.SamplerParams.from_config(env_cfg), cfg)
+    a_hover = dyn.hover_action(case.params)
+    theta = jax.tree_util.tree_map(lambda x: x, loaded.params.policy)
+    out_layer = theta["params"]["out"]
+    theta["params"]["out"] = {"kernel": jnp.zeros_like(out_layer["kernel"]),
+                              "bias": jnp.asarray(out_layer["bias"]).at[:4].set(jnp.arctanh(a_hover))}
+    s0 = dyn.hover_state(case.params, jnp.array([0.0, 0.0, 2.0]))
+    v0 = jnp.array([2.0, 0.0, 0.0])
+    s0 = s0.replace(v_q=v0, v_l=v0)
+    next_pos, eye = jnp.array([2.5, 0.0, 2.5]), jnp.eye(3)
+    n = 60
+
+    def loss(gate_x, w):
+        c = case.replace(problem=case.problem.replace(state=s0, gate_pos=jnp.array([gate_x, 0.0, 2.0]), gate_rot=eye),
+                         next_pos=next_pos, next_rot=eye)
+        return float(X.case_loss(nets, env_cfg, theta, c, jax.random.PRNGKey(0), 0.0, n,
+                                 dataclasses.replace(cfg, w_next=w))[0])
+
+    step = jax.jit(dyn.step)
+    s, costs, t_pass = s0, [], None
+    for t in range(n):
+        s1 = step(case.params, s, a_hover)
+        R = so3.quat_to_rot(s1.quat)
+        if t_pass is None and float(s.x_q[0]) < 0.5 <= float(s1.x_q[0]):
+            t_pass = t
+            assert abs(float(s1.x_q[2]) - 2.0) < 0.1 and float(jnp.trace(R)) > 2.9  # |dx| < L, level
+        elif t_pass is not None:
+            costs.append(float(X.gate_cost(s1.x_q, s1.v_q, R, next_pos, eye, cfg.w_vz)))
+        s = s1
+    assert t_pass is not None and 15 < t_pass < 35 and len(costs) > 20
+    softmin = -float(jax.nn.logsumexp(-jnp.asarray(costs)))
+    assert softmin > 1.0 and loss(0.5, 1.5) - loss(0.5, 0.0) == pytest.approx(1.5 * softmin, rel=1e-3)
+    assert loss(5.0, 1.5) == loss(5.0, 0.0)  # gate out of reach within 0.6 s: no pass, no term

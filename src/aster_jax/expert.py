@@ -19,7 +19,10 @@ back-propagation through time (an analytic policy gradient, as brax's ``apg`` ag
   rotor plane and on action changes; every term stops at the first step out of the
   workspace. Stopping there makes an early exit cheap (a dive to the ground ends the floor
   penalty); ``w_exit > 0`` charges the exit step's floor and above penalties once more for
-  each step left in the horizon, times ``w_exit`` (0: off, as the recorded E3);
+  each step left in the horizon, times ``w_exit`` (0: off, as the recorded E3); ``w_next > 0``
+  adds ``w_next`` times the soft minimum of ``gate_cost`` toward the waypoint after the gate
+  over the steps after the pass (up to the first exit; nothing when the gate is not
+  passed): flying on toward the next gate, not only surviving the pass (0: off, as E3);
 * Adam on the MLP weights (global-norm clipping), a fresh batch of cases per step.
 
 ``pass_rate`` applies the environment's own traversal test (``env.traversal``: plane
@@ -78,6 +81,7 @@ class ExpertConfig:
     w_above: float = 10.0  # 1/m^2, payload above the rotor plane
     w_smooth: float = 0.1  # squared action change
     w_exit: float = 0.0  # the floor and above penalties of the first step out of the workspace, counted again for each step left
+    w_next: float = 0.0  # weight of the soft minimum of gate_cost toward the NEXT waypoint over the steps after the pass (0: off)
     eval_cases: int = 512  # held-out cases of pass_rate (fixed key)
     eval_steps: int = 200  # control steps flown per case in pass_rate
     after_steps: int = 60  # steps both bodies must stay in the workspace after the pass
@@ -160,15 +164,17 @@ def case_loss(nets, env_cfg: E.EnvConfig, theta, case: Case, key: jax.Array, noi
         trav, _, _ = E.traversal(env_cfg, s.x_q, s1.x_q, R, pb.gate_pos, pb.gate_rot)
         trav = jax.lax.stop_gradient(trav & ~passed)
         cost = gate_cost(s1.x_q, s1.v_q, R, pb.gate_pos, pb.gate_rot, cfg.w_vz)
+        cost_next = gate_cost(s1.x_q, s1.v_q, R, case.next_pos, case.next_rot, cfg.w_vz)
         floor = jax.nn.relu(0.35 - s1.x_q[2]) ** 2 + jax.nn.relu(0.25 - s1.x_l[2]) ** 2
         above = jax.nn.relu(R[:, 2] @ (s1.x_l - s1.x_q)) ** 2
         smooth = jnp.sum((a - a_prev) ** 2)
         out = (E.outside_workspace(s1.x_q, lo, hi) | E.outside_workspace(s1.x_l, lo, hi)
                | ~jnp.all(jnp.isfinite(s1.x_q)))
-        return (s1, a, passed | trav), (cost, floor, above, smooth, trav, out)
+        return (s1, a, passed | trav), (cost, floor, above, smooth, trav, out, cost_next, passed)
 
     carry0 = (pb.state, dyn.hover_action(case.params), jnp.zeros((), bool))
-    _, (cost, floor, above, smooth, trav, out) = jax.lax.scan(step, carry0, jax.random.split(key, n_steps))
+    _, (cost, floor, above, smooth, trav, out, cost_next, post) = jax.lax.scan(step, carry0,
+                                                                              jax.random.split(key, n_steps))
     alive = jax.lax.stop_gradient((jnp.cumsum(out) - out) == 0)  # up to and including the first exit
     cost = jnp.where(alive, jnp.nan_to_num(cost, nan=1e3, posinf=1e3), 1e3)
     loss = (-jax.nn.logsumexp(-cost) + jnp.sum(alive * (cfg.w_floor * floor + cfg.w_above * above
@@ -177,6 +183,10 @@ def case_loss(nets, env_cfg: E.EnvConfig, theta, case: Case, key: jax.Array, noi
         exit_penalty = jnp.nan_to_num(cfg.w_floor * floor + cfg.w_above * above, nan=1e3, posinf=1e3)
         steps_left = (n_steps - 1 - jnp.arange(n_steps)).astype(exit_penalty.dtype)
         loss = loss + cfg.w_exit * jnp.sum(jnp.where(alive & out, steps_left * exit_penalty, 0.0))
+    if cfg.w_next:  # steps strictly after the pass step, up to and including the first exit
+        after = alive & post
+        c = jnp.where(after, jnp.nan_to_num(cost_next, nan=1e3, posinf=1e3), 1e3)
+        loss = loss + cfg.w_next * jnp.where(jnp.any(after), -jax.nn.logsumexp(-c), 0.0)
     t_pass = jnp.argmax(trav)
     early_out = jnp.any(out & (jnp.arange(n_steps) <= t_pass + cfg.after_steps))
     passed = jnp.any(trav) & ~early_out & (t_pass + cfg.after_steps < n_steps)
