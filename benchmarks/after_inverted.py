@@ -58,16 +58,17 @@ def passes(tracks, metrics, flights, dt: float = 0.01) -> list[dict]:
     return out
 
 
-def table(rows: list[dict], key, bins, label: str) -> str:
+def table(rows: list[dict], key, bins, label: str, names=None) -> str:
     head = (f"| {label} | passes | next gate passed | 0.6 s in the workspace | v_xy m/s | v_z m/s | drop m "
             f"| payload above | upright again |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     lines = []
-    for lo, hi in bins:
+    for j, (lo, hi) in enumerate(bins):
         sel = [r for r in rows if lo <= key(r) < hi]
         if not sel:
             continue
         mean = lambda f: float(np.mean([r[f] for r in sel]))  # noqa: E731
-        lines.append(f"| [{lo:g}, {hi:g}) | {len(sel)} | {mean('next_passed'):.0%} | {mean('stayed'):.0%} "
+        name = names[j] if names else f"[{lo:g}, {hi:g})"
+        lines.append(f"| {name} | {len(sel)} | {mean('next_passed'):.0%} | {mean('stayed'):.0%} "
                      f"| {mean('v_xy'):.2f} | {mean('v_z'):.2f} | {mean('drop'):.2f} | {mean('above'):.1%} "
                      f"| {mean('upright'):.0%} |")
     return head + "\n".join(lines) + "\n"
@@ -78,7 +79,7 @@ def report(rows: list[dict]) -> str:
     return (table(rows, lambda r: r["z"], [(0.5, 1.0), (1.0, 1.5), (1.5, 2.0), (2.0, 2.5), (2.5, 3.01)],
                   "gate height m") + "\n"
             + table(rows, lambda r: r["v_z"], [(-inf, -1.5), (-1.5, -0.5), (-0.5, 0.5), (0.5, inf)], "v_z at the pass m/s")
-            + "\n" + table(rows, lambda r: 0.0, [(-1.0, 1.0)], "all"))
+            + "\n" + table(rows, lambda r: 0.0, [(-1.0, 1.0)], "inverted gates", ["all"]))
 
 
 def main(argv=None) -> int:

@@ -1,19 +1,26 @@
 #!/usr/bin/env bash
-# The recipe of the shipped, expert-guided policy (results/policy/TRAINING.md, "How it was trained"):
+# The recipe of the shipped, expert-guided policy P10 (results/policy/TRAINING.md, "How it was trained"):
 #   S2: PPO from scratch, heading-frame observation, big batch, 2 s stall limit (3.9e7 env-steps);
 #   E3: a closed-loop expert for the inverted gates, trained by gradient through the dynamics
 #       from S2's weights (`aster-jax expert`, 2000 iterations);
 #   P3: PPO from S2's weights with an in-program DAgger term toward E3 on inverted flight
 #       (ppo.expert_coef 2, 4e7 env-steps);
-#   with --second-round also E4, P4: an expert trained from P3, and 1.3e7 more env-steps of P3
-#       toward it (a trial: not better than P3, results/policy/TRAINING.md).
-# Usage: bash benchmarks/train_expert_chain.sh OUT_DIR [--second-round]
+#   E7, P9 and E8, P10: two rounds of an expert that also flies on toward the gate after the
+#       inverted one (`aster-jax expert --w-next 0.05 --keep best`, from P3, then from P9) and
+#       1.3e7 env-steps of PPO toward it (from P3, then from P9); P10 is the shipped policy;
+#   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
+#       but the ribbon's last gate lost; results/policy/TRAINING.md);
+#   with --second-round instead of the rounds: E4, P4, an expert trained from P3 (no w_next)
+#       and 1.3e7 more env-steps of P3 toward it (the eleventh session's trial).
+# Usage: bash benchmarks/train_expert_chain.sh OUT_DIR [--second-round | --extra-round]
 # (stages already finished are skipped,
 # an interrupted training stage is resumed, an interrupted expert is trained again; each stage's log is OUT_DIR/STAGE.log)
 set -euo pipefail
-out=${1:?usage: train_expert_chain.sh OUT_DIR [--second-round]}
+out=${1:?usage: train_expert_chain.sh OUT_DIR [--second-round | --extra-round]}
 second=${2:-}
-if [[ -n "$second" && "$second" != --second-round ]]; then echo "unknown option $second" >&2; exit 2; fi
+if [[ -n "$second" && "$second" != --second-round && "$second" != --extra-round ]]; then
+  echo "unknown option $second" >&2; exit 2
+fi
 here=$(cd "$(dirname "$0")/.." && pwd)
 bin=${ASTER_JAX:-$here/.venv/bin/aster-jax}  # the README's virtual environment, or ASTER_JAX=...
 mkdir -p "$out"
@@ -33,21 +40,32 @@ train_stage() {  # NAME ARGS...: train into OUT/NAME, or resume it, unless its p
   echo "$name: $(date -u +%FT%TZ) end"
 }
 
-expert_stage() {  # NAME FROM: an expert from OUT/FROM into OUT/NAME, unless it finished there
+expert_stage() {  # NAME FROM [ARGS...]: an expert from OUT/FROM into OUT/NAME, unless it finished there
   if python3 -c 'import json, sys; r = json.load(open(sys.argv[1]))["reports"][-1]
 sys.exit(r.get("iteration") != 2000 or r.get("interrupted", False))' "$out/$1/expert.json" 2>/dev/null; then
     echo "$1: done"; return
   fi
   echo "$1: $(date -u +%FT%TZ) start"
-  "$bin" expert "$out/$2" --out "$out/$1" --iterations 2000 >> "$out/$1.log" 2>&1
-  echo "$1: $(date -u +%FT%TZ) end"
+  local name=$1 from=$2; shift 2
+  "$bin" expert "$out/$from" --out "$out/$name" --iterations 2000 "$@" >> "$out/$name.log" 2>&1
+  echo "$name: $(date -u +%FT%TZ) end"
 }
 
 train_stage S2 "${recipe[@]}" --set ppo.total_env_steps=39321600
 expert_stage E3 S2
 train_stage P3 "${recipe[@]}" --set init_policy="$out/S2" --set expert_policy="$out/E3" \
   --set ppo.expert_coef=2.0 --set ppo.total_env_steps=40000000
-[[ -n "$second" ]] || exit 0
-expert_stage E4 P3
-train_stage P4 "${recipe[@]}" --set init_policy="$out/P3" --set expert_policy="$out/E4" \
-  --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
+if [[ "$second" == --second-round ]]; then  # the eleventh session's trial, from P3
+  expert_stage E4 P3
+  train_stage P4 "${recipe[@]}" --set init_policy="$out/P3" --set expert_policy="$out/E4" \
+    --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
+  exit 0
+fi
+rounds=("E7 P3 P9" "E8 P9 P10")  # the shipped chain ends with P10
+[[ "$second" == --extra-round ]] && rounds+=("E9 P10 P11")
+for round in "${rounds[@]}"; do
+  read -r e from p <<< "$round"
+  expert_stage "$e" "$from" --w-next 0.05 --keep best
+  train_stage "$p" "${recipe[@]}" --set init_policy="$out/$from" --set expert_policy="$out/$e" \
+    --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
+done

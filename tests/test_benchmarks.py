@@ -47,4 +47,4 @@ def test_after_inverted_passes_by_hand():
     assert b["drop"] == 0.0 and b["above"] == 0.0  # climbing, payload below throughout
     text = after_inverted.report(rows)
     assert "| [2, 2.5) | 1 | 0% | 0% | 5.00 | -1.00 | 0.29 | 10.0% | 100% |" in text
-    assert "| [-1, 1) | 2 | 50% | 50% |" in text
+    assert "| all | 2 | 50% | 50% |" in text
