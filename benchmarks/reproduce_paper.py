@@ -77,12 +77,18 @@ def _machine() -> str:
 
 
 def _git() -> str:
+    """The commit, with ``-dirty`` when tracked files outside ``results/`` differ from it
+    (the tables and figures this script writes there do not count)."""
     import subprocess
 
     try:
-        r = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True,
-                           timeout=10)
-        return r.stdout.strip() or "unknown"
+        run = lambda *a: subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True,  # noqa: E731
+                                        timeout=10).stdout.strip()
+        commit = run("rev-parse", "--short", "HEAD")
+        if not commit:
+            return "unknown"
+        dirty = run("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results")
+        return commit + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
