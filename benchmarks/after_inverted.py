@@ -42,7 +42,8 @@ def passes(tracks, metrics, flights, dt: float = 0.01) -> list[dict]:
             if not m["gate_inverted"][i]:
                 continue
             n = min(int(round(m["gate_time_s"][i] / dt)), n_steps - 1)
-            v = (f.x_q[min(n + 1, n_steps - 1)] - f.x_q[max(n - 1, 0)]) / (dt * (min(n + 1, n_steps - 1) - max(n - 1, 0)))
+            a, b = max(n - 1, 0), min(n + 1, n_steps - 1)  # central difference where the flight allows
+            v = (f.x_q[b] - f.x_q[a]) / (dt * (b - a))
             w = slice(n, min(n + AFTER, n_steps))
             up = f.rot[w, 2, 2] > 0.5
             out.append({

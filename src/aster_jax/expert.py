@@ -208,6 +208,11 @@ def pass_rate(nets, env_cfg: E.EnvConfig, theta, keys: jax.Array, cfg: ExpertCon
     nominal = env_cfg.dynamics_params()
     sp = tr.SamplerParams.from_config(env_cfg)
     _, passed, hover = jax.device_get(_batch(nets, env_cfg, nominal, sp, cfg, theta, keys, 0.0, cfg.eval_steps))
+    return _shares(passed, hover)
+
+
+def _shares(passed: np.ndarray, hover: np.ndarray) -> dict:
+    """Passed shares of the gate and the hover cases (NaN for a kind with no case), and their counts."""
     share = lambda m: float(passed[m].mean()) if m.any() else float("nan")  # noqa: E731
     return {"pass_gate": share(~hover), "pass_hover": share(hover), "gate_cases": int((~hover).sum()),
             "hover_cases": int(hover.sum())}
@@ -253,26 +258,24 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
 
     def report(theta, it, seconds):
         _, passed, hover = jax.device_get(evaluate_jit(theta))
-        r = {"iteration": it, "seconds": round(seconds, 1),
-             "pass_gate": float(passed[~hover].mean()) if (~hover).any() else float("nan"),
-             "pass_hover": float(passed[hover].mean()) if hover.any() else float("nan"),
-             "gate_cases": int((~hover).sum()), "hover_cases": int(hover.sum())}
+        r = {"iteration": it, "seconds": round(seconds, 1), **_shares(passed, hover)}
         if progress:
             print(f"expert: iteration {it}/{cfg.iterations}  passed: gate cases {r['pass_gate']:.1%}, "
                   f"hover cases {r['pass_hover']:.1%}  ({seconds:.0f} s)", flush=True)
         return r
 
-    best = {"iteration": None, "share": -1.0, "report": None}
+    saved = {"report": None}  # the report of the policy in out/policy
 
     def save(theta, reports):
         r = reports[-1]
-        if cfg.keep == "last" or (not r.get("interrupted") and held_out_share(r) > best["share"]):
+        if cfg.keep == "last" or (not r.get("interrupted") and (
+                saved["report"] is None or held_out_share(r) > held_out_share(saved["report"]))):
             train.save_policy(out / "policy", loaded.network, loaded.params.replace(policy=theta))
             if not r.get("interrupted"):
-                best.update(iteration=r["iteration"], share=held_out_share(r), report=r)
+                saved["report"] = r
         meta = {"start_policy": str(policy), "config": dataclasses.asdict(cfg), "reports": reports}
         if cfg.keep == "best":
-            meta["best_iteration"] = best["iteration"]
+            meta["best_iteration"] = saved["report"]["iteration"]
         (out / "expert.json").write_text(json.dumps(meta, indent=2))
 
     def held_out_share(r):  # passed share of all held-out cases, gate and hover together
@@ -307,7 +310,7 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
             signal.signal(signal.SIGTERM, old_term)
     if not np.isfinite(float(loss)):
         raise FloatingPointError("expert training diverged (non-finite loss)")
-    return best["report"]
+    return saved["report"]
 
 
 # ============================================================================ command line

@@ -211,7 +211,7 @@ def preset(name: str) -> TrainConfig:
         if _on_gpu():
             p = ppo.PPOConfig(num_envs=8192, unroll_length=32, num_minibatches=16, num_epochs=4, gamma=ASTER_GAMMA)
             return TrainConfig(ppo=p, iterations_per_call=10)
-        # The recipe of the previous shipped policy (results/policy/TRAINING.md): 1.2e8
+        # The recipe of the policy shipped on 2026-12-14 (results/policy/TRAINING.md): 1.2e8
         # env-steps, ~20 min on a quiet 2-core CPU; 2 epochs (the update is ~95 % of the
         # FLOPs). The shipped one is staged: benchmarks/train_expert_chain.sh.
         p = ppo.PPOConfig(num_envs=512, unroll_length=32, num_minibatches=8, num_epochs=2,
