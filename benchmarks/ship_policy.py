@@ -7,6 +7,10 @@ Writes ``OUT/policy/`` (the policy as ``aster-jax train`` saved it: ``network.js
 ``versions.json``, orbax ``params``), ``OUT/config.json`` (the resolved training config),
 ``OUT/metrics.csv`` (every 10th iteration of the run's metrics), ``OUT/training_curves.png``
 and ``OUT/TRAINING.md`` (command, seed, env-steps, wall time, final metrics).
+An existing ``TRAINING.md`` keeps its history: only the block between the
+``<!-- ship_policy: begin -->`` and ``<!-- ship_policy: end -->`` markers is replaced; a file
+without the markers gets the new block on top and its old text, unchanged, below
+(``merge_training_md``).
 ``--earlier`` names earlier PPO stages whose weights RUN_DIR started from
 (``init_policy``): the curves then show them first, RUN_DIR's env-steps offset by theirs,
 with a dashed line where each stage ends (``metrics.csv`` stays RUN_DIR's own).
@@ -23,8 +27,31 @@ from pathlib import Path
 
 import numpy as np
 
+BEGIN, END = "<!-- ship_policy: begin -->", "<!-- ship_policy: end -->"
+
 CURVES = (("episode/return", "episode return"), ("episode/length", "episode length [steps]"),
           ("episode/traversals", "traversals per episode"), ("episode/crash", "crash fraction of episodes"))
+
+
+def merge_training_md(old: str | None, block: str) -> str:
+    """``TRAINING.md`` with the generated ``block`` in place of the previous one.
+
+    ``old`` is the current file's text (None: no file). The block is wrapped in the
+    ``BEGIN``/``END`` markers; an old file with exactly one pair of markers has the text
+    between them replaced, one without markers is kept whole below the new block, and one
+    with broken markers (one of them missing, repeated or out of order) is refused."""
+    wrapped = f"{BEGIN}\n{block.rstrip()}\n{END}\n"
+    if old is None or not old.strip():
+        return wrapped
+    nb, ne = old.count(BEGIN), old.count(END)
+    if nb == ne == 0:
+        return wrapped + "\n" + old
+    if nb != 1 or ne != 1 or old.index(BEGIN) > old.index(END):
+        raise ValueError(f"TRAINING.md's ship_policy markers are broken ({nb} begin, {ne} end, or out of "
+                         "order); mend them by hand before shipping")
+    head, rest = old.split(BEGIN, 1)
+    tail = rest.split(END, 1)[1].lstrip("\n")
+    return head + wrapped + ("\n" + tail if tail else "")
 
 
 def main() -> int:
@@ -111,7 +138,9 @@ def main() -> int:
                 "episode/crash", "episode/success"):
         lines.append(f"| {key} | {np.mean([float(r[key]) for r in last]):.3f} |")
     lines += ["", "![training curves](training_curves.png)", ""]
-    (out / "TRAINING.md").write_text("\n".join(x for x in lines if x is not None) + "\n")
+    md = out / "TRAINING.md"
+    block = "\n".join(x for x in lines if x is not None) + "\n"
+    md.write_text(merge_training_md(md.read_text() if md.exists() else None, block))
     print(f"wrote {out}")
     return 0
 

@@ -40,14 +40,19 @@ train_stage() {  # NAME ARGS...: train into OUT/NAME, or resume it, unless its p
   echo "$name: $(date -u +%FT%TZ) end"
 }
 
+expert_iterations=2000  # Adam steps of every expert stage
+
 expert_stage() {  # NAME FROM [ARGS...]: an expert from OUT/FROM into OUT/NAME, unless it finished there
-  if python3 -c 'import json, sys; r = json.load(open(sys.argv[1]))["reports"][-1]
-sys.exit(r.get("iteration") != 2000 or r.get("interrupted", False))' "$out/$1/expert.json" 2>/dev/null; then
+  # finished: expert.json's last report is its run's final iteration, that run was asked for
+  # $expert_iterations, and it was not interrupted
+  if python3 -c 'import json, sys; e = json.load(open(sys.argv[1])); r = e["reports"][-1]; n = int(sys.argv[2])
+sys.exit(e["config"]["iterations"] != n or r.get("iteration") != n or r.get("interrupted", False))' \
+      "$out/$1/expert.json" "$expert_iterations" 2>/dev/null; then
     echo "$1: done"; return
   fi
   echo "$1: $(date -u +%FT%TZ) start"
   local name=$1 from=$2; shift 2
-  "$bin" expert "$out/$from" --out "$out/$name" --iterations 2000 "$@" >> "$out/$name.log" 2>&1
+  "$bin" expert "$out/$from" --out "$out/$name" --iterations "$expert_iterations" "$@" >> "$out/$name.log" 2>&1
   echo "$name: $(date -u +%FT%TZ) end"
 }
 

@@ -48,3 +48,76 @@ def test_after_inverted_passes_by_hand():
     text = after_inverted.report(rows)
     assert "| [2, 2.5) | 1 | 0% | 0% | 5.00 | -1.00 | 0.29 | 10.0% | 100% |" in text
     assert "| all | 2 | 50% | 50% |" in text
+
+
+_SPATH = Path(__file__).resolve().parents[1] / "benchmarks" / "ship_policy.py"
+_sspec = importlib.util.spec_from_file_location("ship_policy", _SPATH)
+ship_policy = importlib.util.module_from_spec(_sspec)
+_sspec.loader.exec_module(ship_policy)
+
+
+def test_ship_policy_keeps_training_md_history():
+    B, E, merge = ship_policy.BEGIN, ship_policy.END, ship_policy.merge_training_md
+    # no file yet: the block alone, wrapped in the markers
+    assert merge(None, "# Shipped policy\n\nnew\n") == f"{B}\n# Shipped policy\n\nnew\n{E}\n"
+    # a file without markers: new block on top, the old text kept whole below it
+    old = "# Shipped policy\n\nold run\n\n## How it was trained\n\nby hand\n"
+    assert merge(old, "NEW") == f"{B}\nNEW\n{E}\n\n" + old
+    # a file with markers: only the text between them changes, the rest is byte for byte the same
+    first = "intro\n" + merge(old, "NEW")
+    again = merge(first, "NEWER\n")
+    assert again == "intro\n" + f"{B}\nNEWER\n{E}\n\n" + old
+    assert merge(again, "NEWER\n") == again  # idempotent
+    # broken markers are refused rather than guessed at
+    for bad in (f"{B}\nx\n", f"{E}\nx\n{B}\n", f"{B}\n{B}\n{E}\n"):
+        try:
+            merge(bad, "NEW")
+        except ValueError as e:
+            assert "markers are broken" in str(e)
+        else:
+            raise AssertionError(f"accepted {bad!r}")
+
+
+def test_train_expert_chain_skips_finished_stages(tmp_path):
+    """The chain script with a stand-in for ``aster-jax`` that only records its arguments: finished
+    stages are skipped, an expert run for fewer iterations or interrupted is trained again, an
+    interrupted training stage is resumed, and an unknown option is refused."""
+    import json
+    import os
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "train_expert_chain.sh"
+    calls = tmp_path / "calls.txt"
+    fake = tmp_path / "fake-aster-jax"
+    fake.write_text(f'#!/usr/bin/env bash\necho "$@" >> {calls}\n')
+    fake.chmod(0o755)
+    out = tmp_path / "out"
+
+    def expert(name, iterations, last, interrupted=False):
+        (out / name).mkdir(parents=True)
+        (out / name / "expert.json").write_text(json.dumps(
+            {"config": {"iterations": iterations}, "reports": [{"iteration": 0}, {"iteration": last, **(
+                {"interrupted": True} if interrupted else {})}]}))
+
+    for name in ("S2", "P3", "P9"):
+        (out / name / "policy").mkdir(parents=True)
+        (out / name / "policy" / "network.json").write_text("{}")
+    expert("E3", 2000, 2000)          # finished
+    expert("E7", 2000, 2000)          # finished
+    expert("E8", 1000, 1000)          # finished, but for another iteration count: trained again
+    (out / "P10" / "checkpoints").mkdir(parents=True)  # interrupted training stage: resumed
+    env = {**os.environ, "ASTER_JAX": str(fake)}
+    r = subprocess.run(["bash", str(script), str(out)], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    lines = calls.read_text().splitlines()
+    assert len(lines) == 2, lines
+    assert lines[0].startswith(f"expert {out}/P9 --out {out}/E8 --iterations 2000 --w-next 0.05 --keep best")
+    assert lines[1] == f"train --resume {out}/P10"
+    for done in ("S2: done", "E3: done", "P3: done", "E7: done", "P9: done"):
+        assert done in r.stdout
+    expert("E9", 2000, 1400, interrupted=True)  # an interrupted expert is trained again
+    r = subprocess.run(["bash", str(script), str(out), "--extra-round"], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert calls.read_text().splitlines()[-2].startswith(f"expert {out}/P10 --out {out}/E9 --iterations 2000")
+    bad = subprocess.run(["bash", str(script), str(out), "--third-round"], env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and "unknown option --third-round" in bad.stderr
