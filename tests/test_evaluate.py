@@ -227,7 +227,23 @@ def test_eval_cli_on_an_untrained_policy_writes_figure_animation_and_report(untr
     assert len(lines) == 6 and lines[0].startswith("track,")
 
 
-@pytest.mark.parametrize("case", ["unknown_track", "bad_file", "not_policy", "missing_policy", "bad_scale"])
+def test_eval_cli_time_limit_overrides_every_tracks_limit(untrained_policy, tmp_path, capsys):
+    # the untrained policy climbs for ~1.4 s before it hits the ceiling (8 m): a 0.5 s limit ends
+    # both flights first, at 50 control steps, as time-outs
+    out = tmp_path / "eval"
+    rc = _eval([str(untrained_policy), "--track", "ribbon", "--track", "random", "--num-tracks", "1",
+                "--num-waypoints", "3", "--time-limit", "0.5", "--no-figure", "--out", str(out)])
+    assert rc == 0 and "time limit 0.5 s" in capsys.readouterr().out
+    data = json.loads((out / "metrics.json").read_text())
+    assert [m["timed_out"] for m in data["tracks"]] == [True, True]
+    assert [m["flight_time_s"] for m in data["tracks"]] == pytest.approx([0.5, 0.5])
+    assert "Time limit: 0.5 s for every track (--time-limit)." in (out / "report.md").read_text()
+    assert ev.limits_line(ev.random_tracks(2, 3) + [tr.named_track("ribbon")]) == (
+        f"random tracks 10 s, ribbon {tr.named_track('ribbon').time_limit_s:g} s")
+
+
+@pytest.mark.parametrize("case", ["unknown_track", "bad_file", "not_policy", "missing_policy", "bad_scale",
+                                  "bad_time_limit"])
 def test_bad_input_gives_a_one_line_error_and_exit_2(case, untrained_policy, tmp_path, capsys):
     pol = str(untrained_policy)
     bad = tmp_path / "bad.json"
@@ -238,6 +254,7 @@ def test_bad_input_gives_a_one_line_error_and_exit_2(case, untrained_policy, tmp
         "not_policy": [str(tmp_path), "--track", "ribbon"],
         "missing_policy": [str(tmp_path / "nope"), "--track", "ribbon"],
         "bad_scale": [pol, "--payload-mass-scale", "-1"],
+        "bad_time_limit": [pol, "--time-limit", "0"],
     }[case]
     rc = _eval(argv + ["--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()

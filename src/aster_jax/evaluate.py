@@ -567,6 +567,16 @@ def summary_line(s: dict) -> str:
             f"{s['mean_waypoints_passed']:.2f}, crashes {s['crashes']} ({causes}), timeouts {s['timeouts']}")
 
 
+def limits_line(tracks: list[tr.Track], override: Optional[float] = None) -> str:
+    """The tracks' time limits in words: one figure for ``--time-limit``, else per kind of track."""
+    if override is not None:
+        return f"{override:g} s for every track (--time-limit)"
+    kinds: dict[str, float] = {}
+    for t in tracks:
+        kinds.setdefault("random tracks" if t.name.startswith("random-") else t.name, t.time_limit_s)
+    return ", ".join(f"{k} {v:g} s" for k, v in kinds.items())
+
+
 def command_line() -> str:
     return " ".join(shlex.quote(a) for a in [os.path.basename(sys.argv[0]) if sys.argv else "aster-jax"] + sys.argv[1:])
 
@@ -589,6 +599,9 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                    help="payload mass as a multiple of the nominal one (Table III: 0.6 .. 1.4)")
     p.add_argument("--cable-length-scale", type=float, default=1.0,
                    help="cable length as a multiple of the nominal one (Table III: 0.6 .. 1.4)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="seconds each track may take, for every track flown (default: the track's own; "
+                        "random tracks: the run's env.episode_length_s, 10 s by default)")
     p.add_argument("--out", default=None, help="output folder (default: RUN_DIR/eval)")
     p.add_argument("--no-figure", action="store_true", help="write no figures")
     p.add_argument("--plot-tracks", type=int, default=1, help="random tracks to draw (default: the first)")
@@ -612,11 +625,15 @@ def _run_eval(args: argparse.Namespace) -> int:
         raise EvalError("--num-tracks and --num-waypoints must be positive")
     if not (args.keyframe_dt > 0):
         raise EvalError("--keyframe-dt must be positive")
+    if args.time_limit is not None and not (0 < args.time_limit < float("inf")):
+        raise EvalError(f"--time-limit must be a positive number of seconds, got {args.time_limit}")
     specs = args.track or ["ribbon"]
     policy, base_cfg, run_dir = load_eval_policy(args.policy)
     tracks: list[tr.Track] = []
     for spec in specs:
         tracks += resolve_tracks(spec, args.num_tracks, args.num_waypoints, args.seed, base_cfg, args.run_sampler)
+    if args.time_limit is not None:
+        tracks = [dataclasses.replace(t, time_limit_s=float(args.time_limit)) for t in tracks]
     cfg = eval_env_config(base_cfg, args.payload_mass_scale, args.cable_length_scale, tracks)
     out = Path(args.out) if args.out else Path(run_dir) / "eval"
     try:
@@ -629,8 +646,9 @@ def _run_eval(args: argparse.Namespace) -> int:
     want_fig = not args.no_figure
     result = evaluate_tracks(policy, tracks, cfg, seed=args.seed, record=want_fig)
 
+    limit = f"   time limit {args.time_limit:g} s" if args.time_limit is not None else ""
     print(f"policy: {args.policy}   payload mass x{args.payload_mass_scale:g}, cable length x{args.cable_length_scale:g}"
-          f"   ({len(tracks)} track(s), {result.wall_s:.1f} s)")
+          f"{limit}   ({len(tracks)} track(s), {result.wall_s:.1f} s)")
     shown = [m for m in result.metrics if not m["track"].startswith("random-")]
     if n_random:
         shown += [m for m in result.metrics if m["track"].startswith("random-")][:5]
@@ -672,7 +690,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     md = [f"# Evaluation of `{args.policy}`", "", f"Command: `{command_line()}`", "",
           f"Payload mass x{args.payload_mass_scale:g} ({float(cfg.dynamics_params().m_l) * 1e3:.1f} g), cable length "
           f"x{args.cable_length_scale:g} ({float(cfg.dynamics_params().l):.3f} m); deterministic action; "
-          f"domain randomisation off.", ""]
+          f"domain randomisation off.", "", f"Time limit: {limits_line(tracks, args.time_limit)}.", ""]
     if summary_r:
         md += [f"Random tracks ({n_random}, {args.num_waypoints} waypoints, seed {args.seed}): {summary_line(summary_r)}", ""]
     md += [track_report([m for m in result.metrics if not m["track"].startswith("random-")] or result.metrics[:20])]
