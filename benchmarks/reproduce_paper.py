@@ -218,7 +218,9 @@ def table3(args) -> list[Path]:
     md += [f"{n} random tracks of 10 waypoints (training sampler, seed {args.seed}; track i = "
            f"`tracks.random_track(fold_in(PRNGKey({args.seed}), i), 10)`), the same tracks at every point; one "
            "parameter varied at a time from its nominal value (m_l = 35 g, l = 0.4 m); training randomised both "
-           "+-20 %. SR: all 10 waypoints passed without a crash; T: mean completion time of the successful tracks.",
+           f"+-20 %. SR: all 10 waypoints passed without a crash within the time limit of {tracks[0].time_limit_s:g} s "
+           "(the run's training episode length, `env.episode_length_s`; the paper gives none); T: mean completion "
+           "time of the successful tracks.",
            "", ev.markdown_table(["variation", "m_l (ours)", "m_l (paper)", "l (ours)", "l (paper)"], rows), "",
            f"Evaluation wall time: {wall:.1f} s. Details (crashes, time-outs, waypoints passed): "
            "`table3_robustness.csv`; figure: `table3_robustness.png`."]

@@ -22,7 +22,9 @@ import argparse
 import csv
 import json
 import re
+import shlex
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +123,7 @@ def main() -> int:
         "# Shipped policy",
         "",
         f"Training command(s): `{args.command}`" if args.command else "",
-        f"Shipped with: `.venv/bin/python benchmarks/ship_policy.py {args.run} --out {out}`",
+        "Shipped with: `.venv/bin/python " + " ".join(shlex.quote(a) for a in sys.argv) + "`",
         "",
         f"- seed {cfg.get('seed')}, {cfg['ppo']['num_envs']} envs x {cfg['ppo']['unroll_length']} steps, "
         f"{cfg['ppo']['num_minibatches']} minibatches, {cfg['ppo']['num_epochs']} epochs, "

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recipe of the shipped, expert-guided policy P10 (results/policy/TRAINING.md, "How it was trained"):
+# The recipe of the shipped, expert-guided policy P15 (results/policy/TRAINING.md, "How it was trained"):
 #   S2: PPO from scratch, heading-frame observation, big batch, 2 s stall limit (3.9e7 env-steps);
 #   E3: a closed-loop expert for the inverted gates, trained by gradient through the dynamics
 #       from S2's weights (`aster-jax expert`, 2000 iterations);
@@ -7,7 +7,9 @@
 #       (ppo.expert_coef 2, 4e7 env-steps);
 #   E7, P9 and E8, P10: two rounds of an expert that also flies on toward the gate after the
 #       inverted one (`aster-jax expert --w-next 0.05 --keep best`, from P3, then from P9) and
-#       1.3e7 env-steps of PPO toward it (from P3, then from P9); P10 is the shipped policy;
+#       1.3e7 env-steps of PPO toward it (from P3, then from P9);
+#   P15: P10 continued for 1.3e7 env-steps toward E8 with the discount gamma 0.99 instead of
+#       the preset's 0.995 (the thirteenth session's): the shipped policy;
 #   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
 #       but the ribbon's last gate lost; results/policy/TRAINING.md);
 #   with --second-round instead of the rounds: E4, P4, an expert trained from P3 (no w_next)
@@ -66,7 +68,7 @@ if [[ "$second" == --second-round ]]; then  # the eleventh session's trial, from
     --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
   exit 0
 fi
-rounds=("E7 P3 P9" "E8 P9 P10")  # the shipped chain ends with P10
+rounds=("E7 P3 P9" "E8 P9 P10")
 [[ "$second" == --extra-round ]] && rounds+=("E9 P10 P11")
 for round in "${rounds[@]}"; do
   read -r e from p <<< "$round"
@@ -74,3 +76,6 @@ for round in "${rounds[@]}"; do
   train_stage "$p" "${recipe[@]}" --set init_policy="$out/$from" --set expert_policy="$out/$e" \
     --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
 done
+# the shipped chain ends with P15: P10 toward E8 again, discounting at gamma 0.99
+train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10" --set expert_policy="$out/E8" \
+  --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
