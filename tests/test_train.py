@@ -120,6 +120,51 @@ def test_kill_9_loses_at_most_the_last_chunk_and_resume_matches(tmp_path):
     assert float(rows[-1]["loss/value"]) == pytest.approx(float(ref[-1]["loss/value"]), rel=1e-5)
 
 
+def test_a_signal_while_a_checkpoint_is_written_waits_for_it():
+    it = T._Interrupts()
+    old = signal.signal(signal.SIGTERM, it.handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):  # outside a checkpoint: at once
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1)
+        finished = []
+        with pytest.raises(KeyboardInterrupt):  # inside: once the block is done
+            with it.held():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)
+                finished.append(True)
+        assert finished == [True] and not it.pending
+        with it.held():  # no signal: nothing raised
+            pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def test_sigterm_during_a_checkpoint_still_leaves_a_resumable_run(tmp_path, monkeypatch):
+    # SIGTERM arrives while the first checkpoint's digest is being written: the digest is
+    # finished, the run stops there as interrupted, and it resumes to the end. (Before the
+    # signal was held, the interrupt cut the digest off, and a signal inside orbax's save left
+    # a half-written step folder that the final save then collided with.)
+    real = T.write_digest
+    calls = []
+
+    def digest_then_sigterm(path):
+        calls.append(path)
+        if len(calls) == 1:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+        return real(path)
+
+    monkeypatch.setattr(T, "write_digest", digest_then_sigterm)
+    part = _run(tmp_path / "part")
+    assert part.interrupted and part.iterations == 2
+    monkeypatch.setattr(T, "write_digest", real)
+    assert (tmp_path / "part" / "checkpoints" / "2" / T.DIGEST).is_file()
+    T.verify_digest(tmp_path / "part" / "checkpoints" / "2")
+    resumed = T.train(None, resume=tmp_path / "part", progress=False, tensorboard=False, cache_dir=CACHE)
+    assert resumed.iterations == 16 and not resumed.interrupted
+
+
 def test_corrupt_checkpoint_and_bad_override_give_one_line_errors(tmp_path):
     _run(tmp_path / "run", max_calls=2)
     config_before = (tmp_path / "run" / "config.json").read_text()

@@ -47,6 +47,7 @@ checkpoint are dropped (the old file is kept as ``metrics.csv.before-resume-*``)
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import csv
 import dataclasses
 import json
@@ -720,18 +721,21 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
     log = _MetricsLog(run_dir, start_it, spi, tensorboard) if primary else None
     bar = _Progress(total_it, spi, progress and primary)
 
+    interrupts = _Interrupts()
+
     def save(st):
         it = int(st.iteration)
         if manager.latest_step() == it:
             return
         meta = {"iteration": it, "env_steps": it * spi, "network": config_to_dict(cfg.network),
                 "config": config_to_dict(config)}
-        manager.save(it, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(st), policy=ocp.args.StandardSave(st.params),
-            meta=ocp.args.JsonSave(meta)))
-        manager.wait_until_finished()
-        if primary:
-            write_digest(ckpt_dir / str(it))
+        with interrupts.held():  # a signal now would leave a half-written checkpoint
+            manager.save(it, args=ocp.args.Composite(
+                state=ocp.args.StandardSave(st), policy=ocp.args.StandardSave(st.params),
+                meta=ocp.args.JsonSave(meta)))
+            manager.wait_until_finished()
+            if primary:
+                write_digest(ckpt_dir / str(it))
 
     def get_compiled(n):  # a shorter last chunk needs its own program
         nonlocal compile_s
@@ -742,7 +746,8 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
         return compiled[n]
 
     train_s, calls, interrupted, last = 0.0, 0, False, {}
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None
+    old_handlers = ({sig: signal.signal(sig, interrupts.handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+                    if _main_thread() else {})
     wall0 = time.perf_counter()
     try:
         while int(state.iteration) < total_it and (max_calls is None or calls < max_calls):
@@ -765,8 +770,8 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
         interrupted = True
     finally:
         bar.close()
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, old in old_handlers.items():
+            signal.signal(sig, old)
         save(state)  # the last completed chunk; an in-flight chunk is lost
         if int(state.iteration) >= total_it and primary:
             save_policy(run_dir / "policy", cfg.network, jax.device_get(state.params))
@@ -840,6 +845,34 @@ def _get(config, path: str):
 
 def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt
+
+
+class _Interrupts:
+    """SIGTERM and SIGINT as ``KeyboardInterrupt`` (the training loop then saves its last
+    chunk and stops), except while a checkpoint is being written: a signal inside
+    ``held()`` is remembered and raised once the block has finished, so that a checkpoint
+    is never left half-written or without its digest."""
+
+    def __init__(self):
+        self.holding = False
+        self.pending = False
+
+    def handler(self, signum, frame):
+        if self.holding:
+            self.pending = True
+            return
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def held(self):
+        self.holding = True
+        try:
+            yield
+        finally:
+            self.holding = False
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
 
 
 def _main_thread() -> bool:
