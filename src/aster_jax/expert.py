@@ -266,7 +266,13 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
 
     saved = {"report": None}  # the report of the policy in out/policy
 
+    interrupts = train._Interrupts()  # SIGTERM -> KeyboardInterrupt, held while saving, as in train
+
     def save(theta, reports):
+        with interrupts.held():
+            _save(theta, reports)
+
+    def _save(theta, reports):
         r = reports[-1]
         if cfg.keep == "last" or (not r.get("interrupted") and (
                 saved["report"] is None or held_out_share(r) > held_out_share(saved["report"]))):
@@ -284,9 +290,8 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     import signal
     import threading
 
-    from aster_jax.train import _raise_interrupt  # SIGTERM -> KeyboardInterrupt, as train does
     main_thread = threading.current_thread() is threading.main_thread()
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
+    old_term = signal.signal(signal.SIGTERM, interrupts.handler) if main_thread else None
     theta = loaded.params.policy
     opt_state = opt.init(theta)
     key = jax.random.PRNGKey(cfg.seed)

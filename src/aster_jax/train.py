@@ -843,10 +843,6 @@ def _get(config, path: str):
     return obj
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 class _Interrupts:
     """SIGTERM and SIGINT as ``KeyboardInterrupt`` (the training loop then saves its last
     chunk and stops), except while a checkpoint is being written: a signal inside
