@@ -2,7 +2,8 @@
 
 ``aster-jax eval POLICY --track random`` writes one row per track with the number of
 waypoints passed; the first gate not passed is where the flight ended. This regenerates the
-same tracks (``evaluate.random_tracks``, same count and seed 0, the paper's sampler) and
+same tracks (``evaluate.random_tracks``, the paper's sampler, the seed read from the track
+names ``random-s{seed}-{i}`` that ``aster-jax eval --seed`` writes) and
 counts, for every gate a policy reached, whether it was passed, by kind: ``I`` inverted,
 ``U`` upright, after an inverted (``<-I``) or upright (``<-U``) gate, or first (``<-start``,
 from the hover start 1 m behind it); the inverted gates by height; and the inverted gates
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import csv
+import re
 import sys
 
 import numpy as np
@@ -30,6 +32,20 @@ from aster_jax import tracks as tr
 def reachable(z: float, z_prev: float) -> bool:
     """An inverted gate at least 1 m high and less than 0.5 m below the gate before it."""
     return z >= 1.0 and z_prev - z < 0.5
+
+
+def track_seed(rows: list[dict]) -> int:
+    """The ``--seed`` of the random tracks named in ``rows`` (``random-s{seed}-{i:03d}``, in
+    order from 0); ValueError when the names are not one seed's tracks in order."""
+    seeds = set()
+    for i, row in enumerate(rows):
+        m = re.fullmatch(r"random-s(\d+)-(\d+)", row["track"])
+        if m is None or int(m.group(2)) != i:
+            raise ValueError(f"row {i}: track {row['track']!r} is not random-s<seed>-{i:03d}")
+        seeds.add(int(m.group(1)))
+    if len(seeds) != 1:
+        raise ValueError(f"tracks of several seeds: {sorted(seeds)}")
+    return seeds.pop()
 
 
 def gate_pass_rates(rows: list[dict], n_waypoints: int = 10, seed: int = 0):
@@ -68,8 +84,12 @@ def main(argv=None):
     if len(argv) != 1:
         raise SystemExit(__doc__)
     rows = [r for r in csv.DictReader(open(argv[0])) if r["track"].startswith("random-")]
-    by_kind, by_height = gate_pass_rates(rows)
-    print(f"{len(rows)} random tracks; gate kind: passed / reached")
+    try:
+        seed = track_seed(rows)
+    except ValueError as e:
+        raise SystemExit(f"{argv[0]}: {e}") from None
+    by_kind, by_height = gate_pass_rates(rows, int(rows[0]["n_waypoints"]), seed)
+    print(f"{len(rows)} random tracks (seed {seed}); gate kind: passed / reached")
     for kind, (f, n) in by_kind.items():
         print(f"  {kind:20s} {n - f:4d} / {n:4d}  ({(n - f) / n:.0%})")
     print("inverted gates by height: passed / reached")

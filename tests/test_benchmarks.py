@@ -5,6 +5,7 @@ import types
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "after_inverted.py"
 _spec = importlib.util.spec_from_file_location("after_inverted", _PATH)
@@ -127,3 +128,33 @@ def test_train_expert_chain_skips_finished_stages(tmp_path):
     assert again[2].startswith(f"expert {out}/P10 --out {out}/E9 --iterations 2000")
     bad = subprocess.run(["bash", str(script), str(out), "--third-round"], env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown option --third-round" in bad.stderr
+
+
+_GPATH = Path(__file__).resolve().parents[1] / "benchmarks" / "gate_pass_rates.py"
+_gspec = importlib.util.spec_from_file_location("gate_pass_rates", _GPATH)
+gate_pass_rates = importlib.util.module_from_spec(_gspec)
+_gspec.loader.exec_module(gate_pass_rates)
+
+
+def test_gate_pass_rates_reads_the_seed_and_counts_by_hand():
+    """Rows of ``aster-jax eval --seed 1``: the seed comes from the track names. Three
+    tracks of 4 waypoints, passing 0, 2 and 4: gates reached 1 + 3 + 4 = 8, failed 2 (the
+    first and the third gate of the first two tracks); the first gates' kinds are those of
+    the seed-1 tracks (``evaluate.random_tracks``)."""
+    from aster_jax import evaluate
+    from aster_jax import tracks as tr
+
+    rows = [{"track": f"random-s1-{i:03d}", "n_waypoints": "4", "waypoints_passed": str(k)}
+            for i, k in enumerate((0, 2, 4))]
+    assert gate_pass_rates.track_seed(rows) == 1
+    by_kind, _ = gate_pass_rates.gate_pass_rates(rows, 4, seed=1)
+    main_kinds = {k: v for k, v in by_kind.items() if " " not in k}  # without the I<-U split
+    assert sum(n for _, n in main_kinds.values()) == 8
+    assert sum(f for f, _ in main_kinds.values()) == 2
+    first_inv = sum(bool(tr.is_inverted(t.rot[0])) for t in evaluate.random_tracks(3, 4, seed=1))
+    assert by_kind.get("I<-start", (0, 0))[1] == first_inv
+    assert by_kind.get("U<-start", (0, 0))[1] == 3 - first_inv
+    with pytest.raises(ValueError, match="several seeds"):
+        gate_pass_rates.track_seed([{"track": "random-s0-000"}, {"track": "random-s1-001"}])
+    with pytest.raises(ValueError, match="not random-s<seed>-001"):
+        gate_pass_rates.track_seed([{"track": "random-s0-000"}, {"track": "random-s0-002"}])
