@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recipe of the shipped, expert-guided policy P15 (results/policy/TRAINING.md, "How it was trained"):
+# The recipe of the shipped policy P26 (results/policy/TRAINING.md, "How it was trained"):
 #   S2: PPO from scratch, heading-frame observation, big batch, 2 s stall limit (3.9e7 env-steps);
 #   E3: a closed-loop expert for the inverted gates, trained by gradient through the dynamics
 #       from S2's weights (`aster-jax expert`, 2000 iterations);
@@ -9,7 +9,10 @@
 #       inverted one (`aster-jax expert --w-next 0.05 --keep best`, from P3, then from P9) and
 #       1.3e7 env-steps of PPO toward it (from P3, then from P9);
 #   P15: P10 continued for 1.3e7 env-steps toward E8 with the discount gamma 0.99 instead of
-#       the preset's 0.995 (the thirteenth session's): the shipped policy;
+#       the preset's 0.995 (the thirteenth session's, shipped then);
+#   P23, P24, P25, P26: plain PPO again (no expert term, ppo.expert_coef 0) at gamma 0.99,
+#       each stage from the one before: 1.3e7, 2.6e7, 3.9e7 and 3.9e7 env-steps (the
+#       fourteenth session's); P26 is the shipped policy;
 #   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
 #       but the ribbon's last gate lost; results/policy/TRAINING.md);
 #   with --second-round instead of the rounds: E4, P4, an expert trained from P3 (no w_next)
@@ -76,6 +79,15 @@ for round in "${rounds[@]}"; do
   train_stage "$p" "${recipe[@]}" --set init_policy="$out/$from" --set expert_policy="$out/$e" \
     --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
 done
-# the shipped chain ends with P15: P10 toward E8 again, discounting at gamma 0.99
+# P15: P10 toward E8 again, discounting at gamma 0.99
 train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10" --set expert_policy="$out/E8" \
   --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
+# the shipped chain ends with four stages of plain PPO at gamma 0.99, without the expert
+train_stage P23 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P15" --set ppo.expert_coef=0.0 \
+  --set ppo.total_env_steps=13107200
+train_stage P24 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P23" --set ppo.expert_coef=0.0 \
+  --set ppo.total_env_steps=26214400 --set keep_checkpoints=5
+train_stage P25 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P24" --set ppo.expert_coef=0.0 \
+  --set ppo.total_env_steps=39321600 --set keep_checkpoints=5
+train_stage P26 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P25" --set ppo.expert_coef=0.0 \
+  --set ppo.total_env_steps=39321600 --set keep_checkpoints=5
