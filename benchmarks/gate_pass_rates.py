@@ -84,6 +84,8 @@ def main(argv=None):
     if len(argv) != 1:
         raise SystemExit(__doc__)
     rows = [r for r in csv.DictReader(open(argv[0])) if r["track"].startswith("random-")]
+    if not rows:
+        raise SystemExit(f"{argv[0]}: no random-track rows (an eval of --track random writes them)")
     try:
         seed = track_seed(rows)
     except ValueError as e:

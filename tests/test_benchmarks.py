@@ -165,3 +165,10 @@ def test_gate_pass_rates_reads_the_seed_and_counts_by_hand():
         gate_pass_rates.track_seed([{"track": "random-s0-000"}, {"track": "random-s1-001"}])
     with pytest.raises(ValueError, match="not random-s<seed>-001"):
         gate_pass_rates.track_seed([{"track": "random-s0-000"}, {"track": "random-s0-002"}])
+
+
+def test_gate_pass_rates_refuses_an_eval_without_random_tracks(tmp_path):
+    f = tmp_path / "metrics.csv"
+    f.write_text("track,n_waypoints,waypoints_passed\nribbon,3,3\n")
+    with pytest.raises(SystemExit, match="no random-track rows"):
+        gate_pass_rates.main([str(f)])
