@@ -83,11 +83,9 @@ done
 train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10" --set expert_policy="$out/E8" \
   --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
 # the shipped chain ends with four stages of plain PPO at gamma 0.99, without the expert
-train_stage P23 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P15" --set ppo.expert_coef=0.0 \
-  --set ppo.total_env_steps=13107200
-train_stage P24 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P23" --set ppo.expert_coef=0.0 \
-  --set ppo.total_env_steps=26214400 --set keep_checkpoints=5
-train_stage P25 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P24" --set ppo.expert_coef=0.0 \
-  --set ppo.total_env_steps=39321600 --set keep_checkpoints=5
-train_stage P26 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P25" --set ppo.expert_coef=0.0 \
-  --set ppo.total_env_steps=39321600 --set keep_checkpoints=5
+for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600"; do
+  read -r p from steps <<< "$stage"
+  keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24-P26 kept 5 checkpoints
+  train_stage "$p" "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/$from" --set ppo.expert_coef=0.0 \
+    --set ppo.total_env_steps="$steps" "${keep[@]}"
+done
