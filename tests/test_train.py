@@ -140,6 +140,53 @@ def test_a_signal_while_a_checkpoint_is_written_waits_for_it():
         signal.signal(signal.SIGTERM, old)
 
 
+def test_a_signal_inside_nested_held_blocks_waits_for_the_outermost():
+    it = T._Interrupts()
+    old = signal.signal(signal.SIGTERM, it.handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with it.held():
+                with it.held():  # a checkpoint inside a held final stretch
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    time.sleep(0.05)
+                assert it.pending  # not raised at the inner block's end
+        with it.held(raise_pending=False):  # the final save: remembered only
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+        assert it.pending
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def test_sigterm_during_the_final_save_still_writes_the_policy(tmp_path, monkeypatch):
+    # SIGTERM arrives while the finished run writes policy/: the policy and the last
+    # checkpoint are completed and the run counts as finished. (Before, train restored the
+    # caller's handlers before its final save, so the signal cut that save off; here the
+    # caller's handler raises, as Python's default SIGINT handler does.)
+    real = T.save_policy
+
+    def sigterm_then_save(*a, **kw):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)
+        return real(*a, **kw)
+
+    def caller(signum, frame):
+        raise RuntimeError("the caller's handler ran inside train")
+
+    monkeypatch.setattr(T, "save_policy", sigterm_then_save)
+    old = signal.signal(signal.SIGTERM, caller)
+    try:
+        done = _run(tmp_path / "run")
+        assert signal.getsignal(signal.SIGTERM) is caller  # the caller's handler is back
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert done.iterations == 16 and not done.interrupted
+    T.verify_digest(tmp_path / "run" / "checkpoints" / "16")
+    obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
+    np.testing.assert_array_equal(T.load_policy(tmp_path / "run")(obs),
+                                  T.load_policy(tmp_path / "run" / "checkpoints" / "16")(obs))
+
+
 def test_sigterm_during_a_checkpoint_still_leaves_a_resumable_run(tmp_path, monkeypatch):
     # SIGTERM arrives while the first checkpoint's digest is being written: the digest is
     # finished, the run stops there as interrupted, and it resumes to the end. (Before the

@@ -266,7 +266,7 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
 
     saved = {"report": None}  # the report of the policy in out/policy
 
-    interrupts = train._Interrupts()  # SIGTERM -> KeyboardInterrupt, held while saving, as in train
+    interrupts = train._Interrupts()  # SIGTERM, SIGINT -> KeyboardInterrupt, held while saving, as in train
 
     def save(theta, reports):
         with interrupts.held():
@@ -291,7 +291,8 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     import threading
 
     main_thread = threading.current_thread() is threading.main_thread()
-    old_term = signal.signal(signal.SIGTERM, interrupts.handler) if main_thread else None
+    old_handlers = ({sig: signal.signal(sig, interrupts.handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+                    if main_thread else {})
     theta = loaded.params.policy
     opt_state = opt.init(theta)
     key = jax.random.PRNGKey(cfg.seed)
@@ -308,11 +309,12 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
                 reports.append(report(theta, it, time.perf_counter() - t0))
                 save(theta, reports)
     except KeyboardInterrupt:
-        save(theta, reports + [{"iteration": it, "interrupted": True}])
+        with interrupts.held(raise_pending=False):  # a second signal must not cut this save
+            save(theta, reports + [{"iteration": it, "interrupted": True}])
         raise
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, old in old_handlers.items():
+            signal.signal(sig, old)
     if not np.isfinite(float(loss)):
         raise FloatingPointError("expert training diverged (non-finite loss)")
     return saved["report"]

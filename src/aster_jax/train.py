@@ -769,16 +769,19 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        bar.close()
+        with interrupts.held(raise_pending=False):  # a second signal must not cut the final save
+            bar.close()
+            save(state)  # the last completed chunk; an in-flight chunk is lost
+            if int(state.iteration) >= total_it and primary:
+                save_policy(run_dir / "policy", cfg.network, jax.device_get(state.params))
+            manager.close()
+            if log is not None:
+                log.close()
         for sig, old in old_handlers.items():
             signal.signal(sig, old)
-        save(state)  # the last completed chunk; an in-flight chunk is lost
-        if int(state.iteration) >= total_it and primary:
-            save_policy(run_dir / "policy", cfg.network, jax.device_get(state.params))
-        manager.close()
-        if log is not None:
-            log.close()
     it = int(state.iteration)
+    # a signal during the final save of a finished run changes nothing: the run is complete
+    interrupted = interrupted or (interrupts.pending and it < total_it)
     return RunResult(run_dir=run_dir, iterations=it, env_steps=it * spi, compile_s=compile_s, train_s=train_s,
                      steps_this_run=(it - start_it) * spi, interrupted=interrupted, last_metrics=last)
 
@@ -846,27 +849,28 @@ def _get(config, path: str):
 class _Interrupts:
     """SIGTERM and SIGINT as ``KeyboardInterrupt`` (the training loop then saves its last
     chunk and stops), except while a checkpoint is being written: a signal inside
-    ``held()`` is remembered and raised once the block has finished, so that a checkpoint
-    is never left half-written or without its digest."""
+    ``held()`` is remembered and raised once the outermost held block has finished, so that
+    a checkpoint is never left half-written or without its digest. ``held(raise_pending=False)``
+    (the final save, after which the run stops anyway) only remembers it in ``pending``."""
 
     def __init__(self):
-        self.holding = False
+        self.depth = 0  # nesting of held() blocks
         self.pending = False
 
     def handler(self, signum, frame):
-        if self.holding:
+        if self.depth:
             self.pending = True
             return
         raise KeyboardInterrupt
 
     @contextlib.contextmanager
-    def held(self):
-        self.holding = True
+    def held(self, raise_pending: bool = True):
+        self.depth += 1
         try:
             yield
         finally:
-            self.holding = False
-        if self.pending:
+            self.depth -= 1
+        if self.depth == 0 and self.pending and raise_pending:
             self.pending = False
             raise KeyboardInterrupt
 
