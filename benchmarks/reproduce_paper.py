@@ -171,7 +171,7 @@ def table3(args) -> list[Path]:
     policy, base = _load(args)
     out = _out(args)
     n = args.num_tracks if args.num_tracks else (8 if args.quick else 200)
-    # The paper's sampler (SPEC §7), whatever sampler options the policy was trained with.
+    # The evaluation protocol's sampler and time limit (SPEC §7), whatever the policy was trained with.
     tracks = ev.random_tracks(n, 10, ev.paper_sampler(base), seed=args.seed)
     results: dict[tuple[str, int], dict] = {}
     t0 = time.perf_counter()
@@ -219,7 +219,7 @@ def table3(args) -> list[Path]:
            f"`tracks.random_track(fold_in(PRNGKey({args.seed}), i), 10)`), the same tracks at every point; one "
            "parameter varied at a time from its nominal value (m_l = 35 g, l = 0.4 m); training randomised both "
            f"+-20 %. SR: all 10 waypoints passed without a crash within the time limit of {tracks[0].time_limit_s:g} s "
-           "(the run's training episode length, `env.episode_length_s`; the paper gives none); T: mean completion "
+           "(the evaluation protocol's, `EnvConfig().episode_length_s`; the paper gives none); T: mean completion "
            "time of the successful tracks.",
            "", ev.markdown_table(["variation", "m_l (ours)", "m_l (paper)", "l (ours)", "l (paper)"], rows), "",
            f"Evaluation wall time: {wall:.1f} s. Details (crashes, time-outs, waypoints passed): "

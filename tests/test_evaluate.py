@@ -123,8 +123,8 @@ def test_random_tracks_equal_the_training_sampler():
 
 
 def test_random_eval_tracks_are_the_papers_whatever_the_run_trained_on():
-    """Sampler options that are not in the paper (training aids) leave ``--track random``
-    alone unless ``run_sampler`` asks for them."""
+    """Sampler options that are not in the paper (training aids), and the run's own values of
+    the protocol's options, leave ``--track random`` alone unless ``run_sampler`` asks for them."""
     aided = EnvConfig(wp_min_separation=1.0, wp_height_inverted_lo=1.5, wp_inverted_max_drop=0.0)
     paper = ev.resolve_tracks("random", 4, 10, 3, EnvConfig())
     for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, aided), paper):
@@ -133,6 +133,16 @@ def test_random_eval_tracks_are_the_papers_whatever_the_run_trained_on():
         np.testing.assert_array_equal(a.rot, b.rot)  # no tilted gates either
     tilted = ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_tilt_share=0.5), run_sampler=True)
     assert not np.allclose(np.stack([t.rot for t in tilted]), np.stack([t.rot for t in paper]))
+    # nor does the rest of the protocol: the inverted share, offsets, heights, region, heading
+    # noise and the 10 s limit stay EnvConfig's defaults (a run trained on other values)
+    other = EnvConfig(p_inverted=0.9, wp_offset_xy=1.0, wp_height=(1.0, 2.0), wp_region_xy=3.0,
+                      heading_noise_deg=0.0, episode_length_s=4.0)
+    for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, other), paper):
+        np.testing.assert_array_equal(a.pos, b.pos)
+        np.testing.assert_array_equal(a.rot, b.rot)
+        assert a.time_limit_s == b.time_limit_s == 10.0
+    mine = ev.resolve_tracks("random", 4, 10, 3, other, run_sampler=True)
+    assert np.concatenate([t.inverted for t in mine]).mean() > 0.6 and mine[0].time_limit_s == 4.0
     own = ev.resolve_tracks("random", 4, 10, 3, aided, run_sampler=True)
     inv = np.concatenate([t.inverted for t in own]).astype(bool)
     assert np.concatenate([t.pos[:, 2] for t in own])[inv].min() >= 1.5

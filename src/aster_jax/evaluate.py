@@ -142,12 +142,21 @@ def random_tracks(count: int, n_waypoints: int = 10, config: Optional[EnvConfig]
 # Sampler options that are not in the paper (training aids); the paper's random tracks leave them off.
 _TRAINING_ONLY_SAMPLER = {"wp_min_separation": 0.0, "wp_height_inverted_lo": None, "wp_inverted_max_drop": None,
                           "wp_tilt_share": 0.0}
+# The rest of the random-track protocol: SPEC §7's offsets and heights, and this project's
+# choices where the paper gives none (inverted share, region, heading noise, the 10 s limit).
+# Fixed at EnvConfig's defaults, so that a run trained on other values is still evaluated on
+# the same tracks as every other policy.
+_PROTOCOL_FIELDS = ("wp_offset_xy", "wp_height", "wp_region_xy", "p_inverted", "heading_noise_deg",
+                    "episode_length_s")
 
 
 def paper_sampler(config: EnvConfig) -> EnvConfig:
-    """``config`` with the sampler options that are not in the paper reset to off, so that
-    random evaluation tracks are the paper's whatever a policy was trained on."""
-    return dataclasses.replace(config, **_TRAINING_ONLY_SAMPLER)
+    """``config`` with the random-track sampler and time limit of the evaluation protocol: the
+    options that are not in the paper off, the others at ``EnvConfig``'s defaults, so that
+    random evaluation tracks are the same whatever a policy was trained on."""
+    protocol = EnvConfig()
+    return dataclasses.replace(config, **_TRAINING_ONLY_SAMPLER,
+                               **{k: getattr(protocol, k) for k in _PROTOCOL_FIELDS})
 
 
 def resolve_tracks(spec: str, num_tracks: int = 200, num_waypoints: int = 10, seed: int = 0,
@@ -590,7 +599,7 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                         "'random' (--num-tracks random tracks from the paper's sampler, SPEC §7); "
                         "repeatable (default: ribbon)")
     p.add_argument("--run-sampler", action="store_true",
-                   help="draw random tracks with the run's own sampler options (wp_min_separation, "
+                   help="draw random tracks with the run's own sampler options and time limit (p_inverted, wp_min_separation, "
                         "wp_height_inverted_lo, wp_inverted_max_drop) instead of the paper's")
     p.add_argument("--num-tracks", type=int, default=200, help="random tracks to fly (default 200, the paper's)")
     p.add_argument("--num-waypoints", type=int, default=10, help="waypoints per random track (default 10)")
@@ -601,7 +610,7 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                    help="cable length as a multiple of the nominal one (Table III: 0.6 .. 1.4)")
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="seconds each track may take, for every track flown (default: the track's own; "
-                        "random tracks: the run's env.episode_length_s, 10 s by default)")
+                        "random tracks: 10 s, EnvConfig's episode_length_s; with --run-sampler the run's own)")
     p.add_argument("--out", default=None, help="output folder (default: RUN_DIR/eval)")
     p.add_argument("--no-figure", action="store_true", help="write no figures")
     p.add_argument("--plot-tracks", type=int, default=1, help="random tracks to draw (default: the first)")
