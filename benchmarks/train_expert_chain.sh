@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recipe of the shipped policy P26 (results/policy/TRAINING.md, "How it was trained"):
+# The recipe of the shipped policy P29 (results/policy/TRAINING.md, "How it was trained"):
 #   S2: PPO from scratch, heading-frame observation, big batch, 2 s stall limit (3.9e7 env-steps);
 #   E3: a closed-loop expert for the inverted gates, trained by gradient through the dynamics
 #       from S2's weights (`aster-jax expert`, 2000 iterations);
@@ -12,7 +12,10 @@
 #       the preset's 0.995 (the thirteenth session's, shipped then);
 #   P23, P24, P25, P26: plain PPO again (no expert term, ppo.expert_coef 0) at gamma 0.99,
 #       each stage from the one before: 1.3e7, 2.6e7, 3.9e7 and 3.9e7 env-steps (the
-#       fourteenth session's); P26 is the shipped policy;
+#       fourteenth session's, which shipped P26);
+#   P28, P29: the same for 3.9e7 env-steps each, with the adaptive learning rate's KL target
+#       (ppo.desired_kl) lowered from 0.01 to 0.005, then 0.0025 (the fifteenth session's);
+#       P29 is the shipped policy;
 #   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
 #       but the ribbon's last gate lost; results/policy/TRAINING.md);
 #   with --second-round instead of the rounds: E4, P4, an expert trained from P3 (no w_next)
@@ -82,10 +85,13 @@ done
 # P15: P10 toward E8 again, discounting at gamma 0.99
 train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10" --set expert_policy="$out/E8" \
   --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
-# the shipped chain ends with four stages of plain PPO at gamma 0.99, without the expert
-for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600"; do
-  read -r p from steps <<< "$stage"
-  keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24-P26 kept 5 checkpoints
+# the shipped chain ends with six stages of plain PPO at gamma 0.99, without the expert; the
+# last two with a smaller adaptive-learning-rate KL target (the recipe's is 0.01)
+for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600" \
+             "P28 P26 39321600 0.005" "P29 P28 39321600 0.0025"; do
+  read -r p from steps kl <<< "$stage"
+  keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24 on kept 5 checkpoints
+  lower=(); [[ -n "$kl" ]] && lower=(--set ppo.desired_kl="$kl")
   train_stage "$p" "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/$from" --set ppo.expert_coef=0.0 \
-    --set ppo.total_env_steps="$steps" "${keep[@]}"
+    --set ppo.total_env_steps="$steps" "${keep[@]}" "${lower[@]}"
 done
