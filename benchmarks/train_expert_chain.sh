@@ -90,7 +90,7 @@ train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10"
 for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600" \
              "P28 P26 39321600 0.005" "P29 P28 39321600 0.0025"; do
   read -r p from steps kl <<< "$stage"
-  keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24 on kept 5 checkpoints
+  keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24 and later keep 5 checkpoints
   lower=(); [[ -n "$kl" ]] && lower=(--set ppo.desired_kl="$kl")
   train_stage "$p" "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/$from" --set ppo.expert_coef=0.0 \
     --set ppo.total_env_steps="$steps" "${keep[@]}" "${lower[@]}"

@@ -599,8 +599,8 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                         "'random' (--num-tracks random tracks from the paper's sampler, SPEC §7); "
                         "repeatable (default: ribbon)")
     p.add_argument("--run-sampler", action="store_true",
-                   help="draw random tracks with the run's own sampler options and time limit (p_inverted, wp_min_separation, "
-                        "wp_height_inverted_lo, wp_inverted_max_drop) instead of the paper's")
+                   help="draw random tracks with the run's own sampler options and time limit (env.p_inverted, "
+                        "wp_*, heading_noise_deg, episode_length_s) instead of the evaluation protocol's")
     p.add_argument("--num-tracks", type=int, default=200, help="random tracks to fly (default 200, the paper's)")
     p.add_argument("--num-waypoints", type=int, default=10, help="waypoints per random track (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random tracks (default 0)")
