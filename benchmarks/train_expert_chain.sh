@@ -14,7 +14,8 @@
 #       each stage from the one before: 1.3e7, 2.6e7, 3.9e7 and 3.9e7 env-steps (the
 #       fourteenth session's, which shipped P26);
 #   P28, P29: the same for 3.9e7 env-steps each, with the adaptive learning rate's KL target
-#       (ppo.desired_kl) lowered from 0.01 to 0.005, then 0.0025 (the fifteenth session's);
+#       (ppo.desired_kl) lowered from 0.01 to 0.005, then 0.0025 (the fifteenth session's; a
+#       second training seed showed afterwards that the lower target is not what helped);
 #       P29 is the shipped policy;
 #   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
 #       but the ribbon's last gate lost; results/policy/TRAINING.md);
