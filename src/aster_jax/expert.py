@@ -287,12 +287,7 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     def held_out_share(r):  # passed share of all held-out cases, gate and hover together
         return (np.nan_to_num(r["pass_gate"]) * r["gate_cases"] + np.nan_to_num(r["pass_hover"]) * r["hover_cases"]) / cfg.eval_cases
 
-    import signal
-    import threading
-
-    main_thread = threading.current_thread() is threading.main_thread()
-    old_handlers = ({sig: signal.signal(sig, interrupts.handler) for sig in (signal.SIGTERM, signal.SIGINT)}
-                    if main_thread else {})
+    interrupts.install()
     theta = loaded.params.policy
     opt_state = opt.init(theta)
     key = jax.random.PRNGKey(cfg.seed)
@@ -313,8 +308,7 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
             save(theta, reports + [{"iteration": it, "interrupted": True}])
         raise
     finally:
-        for sig, old in old_handlers.items():
-            signal.signal(sig, old)
+        interrupts.restore()
     if not np.isfinite(float(loss)):
         raise FloatingPointError("expert training diverged (non-finite loss)")
     return saved["report"]

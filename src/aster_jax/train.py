@@ -746,8 +746,7 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
         return compiled[n]
 
     train_s, calls, interrupted, last = 0.0, 0, False, {}
-    old_handlers = ({sig: signal.signal(sig, interrupts.handler) for sig in (signal.SIGTERM, signal.SIGINT)}
-                    if _main_thread() else {})
+    interrupts.install()
     wall0 = time.perf_counter()
     try:
         while int(state.iteration) < total_it and (max_calls is None or calls < max_calls):
@@ -777,8 +776,7 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
             manager.close()
             if log is not None:
                 log.close()
-        for sig, old in old_handlers.items():
-            signal.signal(sig, old)
+        interrupts.restore()
     it = int(state.iteration)
     # a signal during the final save of a finished run changes nothing: the run is complete
     interrupted = interrupted or (interrupts.pending and it < total_it)
@@ -856,6 +854,18 @@ class _Interrupts:
     def __init__(self):
         self.depth = 0  # nesting of held() blocks
         self.pending = False
+        self.previous = {}  # the handlers install() replaced
+
+    def install(self):
+        """Take SIGTERM and SIGINT (on the main thread only: elsewhere Python cannot)."""
+        if _main_thread():
+            self.previous = {sig: signal.signal(sig, self.handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+    def restore(self):
+        """Put back the handlers ``install`` replaced."""
+        for sig, old in self.previous.items():
+            signal.signal(sig, old)
+        self.previous = {}
 
     def handler(self, signum, frame):
         if self.depth:
