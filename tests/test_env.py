@@ -497,6 +497,32 @@ def test_attitude_shaping_is_off_by_default_and_a_potential_difference_when_on()
         HOVER_CFG.replace(shaping_attitude=-1.0)
 
 
+def test_progress_shaping_pays_the_distance_closed_toward_the_current_gate():
+    """``shaping_progress``: lambda times the distance to the waypoint that was current before
+    the step, minus the distance after it; by hand for a 1 m/s approach along x."""
+    cfg = HOVER_CFG.replace(shaping_progress=2.0)
+    env_on, env_off = AsterEnv(cfg), HOVER_ENV
+    s_on = jax.jit(env_on.reset)(jax.random.PRNGKey(4))
+    s_off = jax.jit(env_off.reset)(jax.random.PRNGKey(4))
+    ps = s_on.pipeline_state
+    gate = ps.wp_pos[0]
+    # 3 m from the gate along -x, flying toward it at 1 m/s with the payload alongside
+    x_q = gate - jnp.array([3.0, 0.0, 0.0])
+    sys = dyn.make_state(ps.params, x_q, v_q=jnp.array([1.0, 0.0, 0.0]))
+    s_on = s_on.replace(pipeline_state=ps.replace(sys=sys))
+    s_off = s_off.replace(pipeline_state=s_off.pipeline_state.replace(sys=sys))
+    a = jnp.array([2.0 / 3.5 - 1.0, 0.0, 0.0, 0.0])  # about hover thrust
+    n_on, n_off = jax.jit(env_on.step)(s_on, a), jax.jit(env_off.step)(s_off, a)
+    x1 = n_on.pipeline_state.sys.x_q
+    expected = 2.0 * (3.0 - float(jnp.linalg.norm(x1 - gate)))
+    assert float(n_on.metrics["reward/shaping"]) == pytest.approx(expected, abs=1e-5)
+    assert expected == pytest.approx(2.0 * 0.01, abs=2e-4)  # 1 m/s for 10 ms, closing head-on
+    assert float(n_off.metrics["reward/shaping"]) == 0.0
+    assert float(n_on.reward - n_off.reward) == pytest.approx(expected, abs=1e-5)
+    with pytest.raises(ValueError, match="shaping_progress"):
+        HOVER_CFG.replace(shaping_progress=-1.0)
+
+
 def test_inverted_tolerance_curriculum_shrinks_linearly_and_only_for_inverted_training_gates():
     from aster_jax.env import eps_for_waypoint
 
@@ -543,18 +569,23 @@ def test_track_start_resets_hover_one_metre_behind_the_first_waypoint():
     env = AsterEnv(cfg)
     ps = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 512)).pipeline_state
     wp, rot = np.asarray(ps.wp_pos[:, 0]), np.asarray(ps.wp_rot[:, 0])
-    behind = np.linalg.norm(np.asarray(ps.sys.x_q) - wp, axis=1)
-    ts = np.nonzero(np.abs(behind - 1.0) < 1e-4)[0]
+    behind = np.linalg.norm((np.asarray(ps.sys.x_q) - wp)[:, :2], axis=1)  # horizontally
+    ts = np.nonzero((np.abs(behind - 1.0) < 1e-4) & np.all(np.asarray(ps.sys.v_q) == 0.0, axis=1))[0]
     assert 0.33 < ts.size / 512 < 0.47, ts.size  # binomial(512, 0.4): sd 0.022
+    raised = 0
     for j in ts[:64]:
         track = tr.Track(name="t", pos=wp[j][None].astype(float), rot=rot[j][None].astype(float))
         start, yaw = track.resolved_start()
-        np.testing.assert_allclose(ps.sys.x_q[j], start, atol=1e-5)
+        # at the waypoint's height, or higher where the payload would hang < 0.2 m above the floor
+        floor = 0.1 + float(ps.params.l[j]) + 0.2
+        raised += start[2] < floor
+        np.testing.assert_allclose(ps.sys.x_q[j], [start[0], start[1], max(start[2], floor)], atol=1e-5)
         R = np.asarray(so3.quat_to_rot(ps.sys.quat[j]))
         np.testing.assert_allclose(R, np.asarray(so3.rot_z(yaw)), atol=1e-5)
         np.testing.assert_allclose(ps.sys.v_q[j], 0.0, atol=1e-7)
         np.testing.assert_allclose(ps.sys.x_l[j], np.asarray(ps.sys.x_q[j]) - [0, 0, float(ps.params.l[j])], atol=1e-5)
         assert not bool(ps.is_hdss[j])
+    assert 0 < raised < 16  # first waypoints below 0.7 m (+-0.08): about 8 % of U(0.5, 3)
     inv = rot[ts, 2, 2] < 0  # first waypoints keep the sampler's share of inverted ones
     assert 0.15 < inv.mean() < 0.45
     with pytest.raises(ValueError, match="p_track_start"):

@@ -252,6 +252,34 @@ def test_track_mode_flies_fixed_sequence_and_ends_after_last_waypoint():
     assert int(s.pipeline_state.n_traversed) == 0
 
 
+def test_hover_start_keeps_the_payload_clear_of_the_floor():
+    """A hover start 1 m behind a 0.5 m waypoint would hang the 0.4 m cable's payload at
+    0.1 m, on the crash boundary (workspace floor 0.1 m): it is raised to 0.1 + l + 0.2 m,
+    with this system's cable length; a start high enough is left where it is."""
+    from aster_jax import evaluate as ev
+
+    rot = np.eye(3)[None]
+    low = tr.Track(name="low", pos=np.array([[1.0, 0.0, 0.5]]), rot=rot)
+    high = tr.Track(name="high", pos=np.array([[1.0, 0.0, 1.5]]), rot=rot)
+    np.testing.assert_allclose(low.resolved_start()[0], [0.0, 0.0, 0.5])  # the start asked for
+    for scale, z_low in ((1.0, 0.7), (1.4, 0.1 + 0.56 + 0.2)):
+        cfg = ev.eval_env_config(HOVER_CFG, cable_length_scale=scale)
+        env = AsterEnv(cfg, track=low)
+        s = jax.jit(jax.vmap(env.reset_with_track))(jax.random.split(jax.random.PRNGKey(0), 2),
+                                                    tr.stack_tracks([low, high]))
+        ps = s.pipeline_state
+        np.testing.assert_allclose(ps.sys.x_q[0], [0.0, 0.0, z_low], atol=1e-5)
+        np.testing.assert_allclose(ps.sys.x_q[1], [0.0, 0.0, 1.5], atol=1e-6)
+        np.testing.assert_allclose(ps.sys.x_l[:, 2], ps.sys.x_q[:, 2] - 0.4 * scale, atol=1e-5)
+        np.testing.assert_allclose(ps.sys.v_q, 0.0)
+        # held at the hover command for 0.5 s, the raised start does not touch the floor
+        step = jax.jit(jax.vmap(env.step))
+        a = jnp.broadcast_to(dyn.hover_action(cfg.dynamics_params()), (2, 4))
+        for _ in range(50):
+            s = step(s, a)
+            assert not np.any(np.asarray(s.metrics["crash"]))
+
+
 def test_track_mode_per_env_tracks_via_reset_with_track():
     tracks = [tr.random_track(jax.random.PRNGKey(k), 10) for k in range(3)]
     env = AsterEnv(HOVER_CFG, track=tracks[0])

@@ -192,6 +192,12 @@ class EnvConfig:
     ``Phi(last) - Phi(first)``, so it does not change which policy is optimal."""
     shaping_sigma: float = 1.0
     """m, distance scale of the attitude shaping."""
+    shaping_progress: float = 0.0
+    """per metre, an opt-in progress reward (not in the paper; 0: off), as in drone-racing RL:
+    ``reward += shaping_progress * (|x_q - p_wp| - |x_q' - p_wp|)`` for the waypoint that is
+    current before the step, i.e. the distance gained toward it; added to ``reward/shaping``.
+    Over one approach it sums to ``shaping_progress`` times the distance closed, so it pays
+    for getting to the gate, and more per second for getting there faster."""
     eps_inverted_start: Optional[float] = None
     """deg, opt-in curriculum on the attitude tolerance of INVERTED training waypoints (not in
     the paper; None: off): it starts at this value and shrinks linearly to ``eps_theta`` over
@@ -308,8 +314,9 @@ def _validate(cfg: EnvConfig) -> None:
         fail("waypoint_timeout_s", "must be None or a positive number of seconds")
     if cfg.obs_frame not in OBS_FRAMES:
         fail("obs_frame", f"must be one of {OBS_FRAMES}")
-    if not number(cfg.shaping_attitude) or cfg.shaping_attitude < 0:
-        fail("shaping_attitude", "must be a finite number >= 0")
+    for name in ("shaping_attitude", "shaping_progress"):
+        if not number(getattr(cfg, name)) or getattr(cfg, name) < 0:
+            fail(name, "must be a finite number >= 0")
     for name in ("L", "episode_length_s", "shaping_sigma"):
         if not number(getattr(cfg, name)) or getattr(cfg, name) <= 0:
             fail(name, "must be a finite number > 0")
@@ -519,15 +526,30 @@ def attitude_potential(cfg: EnvConfig, x_q, rot_B, wp_pos, wp_rot) -> jax.Array:
     return cfg.shaping_attitude * (1.0 - theta / math.pi) * jnp.exp(-dist / cfg.shaping_sigma)
 
 
+# m, the least height of a hover start's payload above the workspace floor.
+HOVER_START_CLEARANCE = 0.2
+
+
+def hover_start(params: DynamicsParams, pos, yaw, lo) -> SystemState:
+    """A track's hover start at ``pos`` facing ``yaw``: upright, at rest, payload ``l`` below,
+    raised if need be so that the payload hangs ``HOVER_START_CLEARANCE`` above the floor
+    ``lo[2]`` (a start 1 m behind a 0.5 m waypoint would otherwise hang the payload on the
+    crash boundary; the cable length is this system's, so Table III's longer cables start
+    higher)."""
+    pos = jnp.asarray(pos, jnp.float32)
+    pos = pos.at[2].set(jnp.maximum(pos[2], lo[2] + params.l + HOVER_START_CLEARANCE))
+    return dyn.make_state(params, pos, quat=so3.rot_to_quat(so3.rot_z(yaw)))
+
+
 def track_start(params: DynamicsParams, wp_pos, wp_rot, lo, hi):
     """Hover 1 m behind the waypoint along its horizontal x_T, facing it (``Track.resolved_start``
-    and the workspace clip of ``tracks.random_track``, in JAX): ``(sys, prev_action)``."""
+    and the workspace clip of ``tracks.random_track``, in JAX, then ``hover_start``):
+    ``(sys, prev_action)``."""
     heading = wp_rot[:, 0].at[2].set(0.0)
     n = jnp.linalg.norm(heading)
     heading = jnp.where(n > 1e-6, heading / jnp.maximum(n, 1e-6), jnp.array([1.0, 0.0, 0.0]))
     start = jnp.clip(wp_pos - heading, lo + 0.2, hi - 0.2)
-    quat = so3.rot_to_quat(so3.rot_z(jnp.arctan2(heading[1], heading[0])))
-    return dyn.make_state(params, start, quat=quat), dyn.hover_action(params)
+    return hover_start(params, start, jnp.arctan2(heading[1], heading[0]), lo), dyn.hover_action(params)
 
 
 def _finite(sys: SystemState) -> jax.Array:
@@ -649,13 +671,16 @@ class AsterEnv(brax_base.Env):
         terminated = crashed | completed | stalled
         truncated = (t1 >= s.t_limit) & ~terminated
         done = terminated | truncated
+        shaping = jnp.zeros((), jnp.float32)
         if cfg.shaping_attitude > 0.0:  # static: no shaping code in the default program
             phi0 = attitude_potential(cfg, s.sys.x_q, so3.quat_to_rot(s.sys.quat), s.wp_pos[0], s.wp_rot[0])
             phi1 = attitude_potential(cfg, sys1.x_q, R, wp_pos[0], wp_rot[0])
-            terms["reward/shaping"] = jnp.where(terminated, 0.0, phi1) - phi0
-            reward = reward + terms["reward/shaping"]
-        else:
-            terms["reward/shaping"] = jnp.zeros((), jnp.float32)
+            shaping = shaping + jnp.where(terminated, 0.0, phi1) - phi0
+        if cfg.shaping_progress > 0.0:  # static
+            shaping = shaping + cfg.shaping_progress * (jnp.linalg.norm(s.sys.x_q - s.wp_pos[0])
+                                                        - jnp.linalg.norm(sys1.x_q - s.wp_pos[0]))
+        terms["reward/shaping"] = shaping
+        reward = reward + shaping
         s1 = s.replace(sys=sys1, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=n1, prev_action=a, t=t1,
                        t_wp=jnp.where(trav, t1, s.t_wp),
                        clock=s.clock + 1)
@@ -730,8 +755,7 @@ class AsterEnv(brax_base.Env):
             j = min(1, n_wp - 1)
             wp_pos = jnp.stack([track.pos[0], track.pos[j]])
             wp_rot = jnp.stack([track.rot[0], track.rot[j]])
-            quat = so3.rot_to_quat(so3.rot_z(track.start_yaw))
-            hover = dyn.make_state(params, track.start_pos, quat=quat)
+            hover = hover_start(params, track.start_pos, track.start_yaw, lo)
             hover_a = dyn.hover_action(params)
             if self.cfg.hdss.hdss_fraction > 0.0:
                 seed = hdss.seed_state(k_seed, params, wp_pos[0], wp_rot[0], self.cfg.hdss, lo, hi)

@@ -119,7 +119,8 @@ def random_tracks(count: int, n_waypoints: int = 10, config: Optional[EnvConfig]
 
     Track ``i`` equals ``tracks.random_track(jax.random.fold_in(PRNGKey(seed), i),
     n_waypoints, config)`` (tested); drawn in one vmapped program instead of ``count``
-    eager calls. Hover start 1 m behind the first waypoint, time limit
+    eager calls. Hover start 1 m behind the first waypoint (the env raises it where the
+    payload would hang less than 0.2 m above the floor, ``env.hover_start``), time limit
     ``config.episode_length_s``.
     """
     if count <= 0 or n_waypoints <= 0:

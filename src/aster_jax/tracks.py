@@ -43,7 +43,8 @@ horizontal direction from the previous point, i.e. the start or the previous way
 ``rot`` (a 3x3 rotation matrix, rows, ``R_T^W``). ``label`` is an optional free string.
 Start: ``type`` ``"hover"`` (upright, at rest, payload below; ``pos`` default 1 m behind the
 first waypoint along ``-x_T`` at its height, ``yaw_deg`` default the first waypoint's
-heading) or ``"hdss"`` (an HDSS seed for the first waypoint). A malformed file raises
+heading; when flown it is raised if need be so that the payload hangs 0.2 m above the
+workspace floor, ``env.hover_start``) or ``"hdss"`` (an HDSS seed for the first waypoint). A malformed file raises
 ``TrackFileError`` naming the file, the waypoint and the field.
 """
 
@@ -224,7 +225,9 @@ class Track:
         return self.rot[:, 2, 2] < 0.0
 
     def resolved_start(self) -> tuple[np.ndarray, float]:
-        """(start position (3,), start yaw) with the documented defaults filled in."""
+        """(start position (3,), start yaw) with the documented defaults filled in (the
+        position asked for: a hover start is flown from ``env.hover_start``, which raises it
+        where the payload would hang less than 0.2 m above the floor)."""
         x_t = self.rot[0][:, 0]
         heading = np.array([x_t[0], x_t[1], 0.0])
         n = np.linalg.norm(heading)
