@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recipe of the shipped policy P36 (results/policy/TRAINING.md, "How it was trained"):
+# The recipe of the shipped policy P38 (results/policy/TRAINING.md, "How it was trained"):
 #   S2: PPO from scratch, heading-frame observation, big batch, 2 s stall limit (3.9e7 env-steps);
 #   E3: a closed-loop expert for the inverted gates, trained by gradient through the dynamics
 #       from S2's weights (`aster-jax expert`, 2000 iterations);
@@ -16,11 +16,10 @@
 #   P28, P29: the same for 3.9e7 env-steps each, with the adaptive learning rate's KL target
 #       (ppo.desired_kl) lowered from 0.01 to 0.005, then 0.0025 (the fifteenth session's; a
 #       second training seed showed afterwards that the lower target is not what helped);
-#   P33 ... P36: four more such stages of 3.9e7 env-steps with the crash penalty tripled
-#       (env.r_bound 30, the paper's 10), P34-P36 also with a progress reward
+#   P33 ... P38: six more such stages of 3.9e7 env-steps with the crash penalty tripled
+#       (env.r_bound 30, the paper's 10), P34-P38 also with a progress reward
 #       (env.shaping_progress 3 per metre closed toward the gate; the sixteenth session's);
-#       P36 is the shipped policy (a fifth such stage, P37, scored higher on the random
-#       tracks but lost the double loops: results/policy/TRAINING.md);
+#       P38 is the shipped policy (P37 crashes on the double loops, P38 completes them);
 #   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
 #       but the ribbon's last gate lost; results/policy/TRAINING.md);
 #   with --second-round instead of the rounds: E4, P4, an expert trained from P3 (no w_next)
@@ -90,17 +89,19 @@ done
 # P15: P10 toward E8 again, discounting at gamma 0.99
 train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10" --set expert_policy="$out/E8" \
   --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
-# the shipped chain ends with ten stages of plain PPO at gamma 0.99, without the expert;
+# the shipped chain ends with twelve stages of plain PPO at gamma 0.99, without the expert;
 # each stage: NAME FROM ENV_STEPS [FIELD=VALUE ...] (more --set options, after the recipe's);
-# P28, P29 with a smaller adaptive-learning-rate KL target (the recipe's is 0.01), P33-P36
-# with the crash penalty tripled (env.r_bound, the paper's 10), P34-P36 also with a progress
+# P28, P29 with a smaller adaptive-learning-rate KL target (the recipe's is 0.01), P33-P38
+# with the crash penalty tripled (env.r_bound, the paper's 10), P34-P38 also with a progress
 # reward (env.shaping_progress; the sixteenth session's)
 for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600" \
              "P28 P26 39321600 ppo.desired_kl=0.005" "P29 P28 39321600 ppo.desired_kl=0.0025" \
              "P33 P29 39321600 env.r_bound=30" \
              "P34 P33 39321600 env.r_bound=30 env.shaping_progress=3.0" \
              "P35 P34 39321600 env.r_bound=30 env.shaping_progress=3.0" \
-             "P36 P35 39321600 env.r_bound=30 env.shaping_progress=3.0"; do
+             "P36 P35 39321600 env.r_bound=30 env.shaping_progress=3.0" \
+             "P37 P36 39321600 env.r_bound=30 env.shaping_progress=3.0" \
+             "P38 P37 39321600 env.r_bound=30 env.shaping_progress=3.0"; do
   read -r p from steps sets <<< "$stage"
   keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24 and later keep 5 checkpoints
   more=(); for kv in $sets; do more+=(--set "$kv"); done
