@@ -165,7 +165,8 @@ def test_demonstrations_are_the_banked_steps_as_the_env_observes_them(bank):
 def test_hover_problems_start_as_an_evaluation_track_does():
     """``ProblemConfig(start="hover")``: an inverted gate from the training sampler and the
     system hovering 1 m behind it along its horizontal x_T, facing it, at rest: what
-    ``tracks.Track.resolved_start`` gives a one-gate track there."""
+    ``tracks.Track.resolved_start`` gives a one-gate track there, raised as ``env.hover_start``
+    raises it where the payload would hang less than 0.2 m above the floor."""
     cfg = transitions.ProblemConfig(start="hover")
     pbs = jax.vmap(lambda k: transitions.sample_problem(k, P, tr.SamplerParams(), cfg))(
         jax.random.split(jax.random.PRNGKey(2), 8))
@@ -174,6 +175,7 @@ def test_hover_problems_start_as_an_evaluation_track_does():
         assert rot[2, 2] < -0.99  # inverted: z_T points down
         track = tr.Track(name="one", pos=gate[None], rot=rot[None])
         start, yaw = track.resolved_start()
+        start[2] = max(start[2], 0.1 + float(P.l) + 0.2)
         np.testing.assert_allclose(pbs.state.x_q[i], start, atol=1e-5)
         np.testing.assert_allclose(so3.quat_to_rot(pbs.state.quat[i]), so3.rot_z(yaw), atol=1e-5)
         assert float(jnp.linalg.norm(pbs.state.v_q[i])) == 0.0
