@@ -676,9 +676,8 @@ class AsterEnv(brax_base.Env):
             phi0 = attitude_potential(cfg, s.sys.x_q, so3.quat_to_rot(s.sys.quat), s.wp_pos[0], s.wp_rot[0])
             phi1 = attitude_potential(cfg, sys1.x_q, R, wp_pos[0], wp_rot[0])
             shaping = shaping + jnp.where(terminated, 0.0, phi1) - phi0
-        if cfg.shaping_progress > 0.0:  # static
-            shaping = shaping + cfg.shaping_progress * (jnp.linalg.norm(s.sys.x_q - s.wp_pos[0])
-                                                        - jnp.linalg.norm(sys1.x_q - s.wp_pos[0]))
+        if cfg.shaping_progress > 0.0:  # static; ``dist`` is already |x_q' - p_wp| for this waypoint
+            shaping = shaping + cfg.shaping_progress * (jnp.linalg.norm(s.sys.x_q - s.wp_pos[0]) - dist)
         terms["reward/shaping"] = shaping
         reward = reward + shaping
         s1 = s.replace(sys=sys1, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=n1, prev_action=a, t=t1,
