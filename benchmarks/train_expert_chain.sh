@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recipe of the shipped policy P38 (results/policy/TRAINING.md, "How it was trained"):
+# The recipe of the shipped policy P42 (results/policy/TRAINING.md, "How it was trained"):
 #   S2: PPO from scratch, heading-frame observation, big batch, 2 s stall limit (3.9e7 env-steps);
 #   E3: a closed-loop expert for the inverted gates, trained by gradient through the dynamics
 #       from S2's weights (`aster-jax expert`, 2000 iterations);
@@ -19,7 +19,12 @@
 #   P33 ... P38: six more such stages of 3.9e7 env-steps with the crash penalty tripled
 #       (env.r_bound 30, the paper's 10), P34-P38 also with a progress reward
 #       (env.shaping_progress 3 per metre closed toward the gate; the sixteenth session's);
-#       P38 is the shipped policy (P37 crashes on the double loops, P38 completes them);
+#       (P37 crashes on the double loops, P38 completes them; P38 was shipped then);
+#   P39, P40: two more such stages (P40: 3.9e7 env-steps rounded to 298 iterations, as are
+#       P41e, P42);
+#   P41e: P40 continued without the entropy bonus (ppo.entropy_coef 0, the recipe's 1e-3);
+#   P42: P41e continued so, with the crash penalty 5x (env.r_bound 50); the shipped policy
+#       (the seventeenth session's);
 #   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
 #       but the ribbon's last gate lost; results/policy/TRAINING.md);
 #   with --second-round instead of the rounds: E4, P4, an expert trained from P3 (no w_next)
@@ -89,11 +94,13 @@ done
 # P15: P10 toward E8 again, discounting at gamma 0.99
 train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10" --set expert_policy="$out/E8" \
   --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
-# the shipped chain ends with twelve stages of plain PPO at gamma 0.99, without the expert;
+# the shipped chain ends with sixteen stages of plain PPO at gamma 0.99, without the expert;
 # each stage: NAME FROM ENV_STEPS [FIELD=VALUE ...] (more --set options, after the recipe's);
-# P28, P29 with a smaller adaptive-learning-rate KL target (the recipe's is 0.01), P33-P38
-# with the crash penalty tripled (env.r_bound, the paper's 10), P34-P38 also with a progress
-# reward (env.shaping_progress; the sixteenth session's)
+# P28, P29 with a smaller adaptive-learning-rate KL target (the recipe's is 0.01), P33-P40
+# with the crash penalty tripled (env.r_bound, the paper's 10), P34-P40 also with a progress
+# reward (env.shaping_progress; the sixteenth session's); P41e, P42 without the entropy
+# bonus (ppo.entropy_coef 0, the recipe's 1e-3), P42 with the crash penalty 5x (the
+# seventeenth session's)
 for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600" \
              "P28 P26 39321600 ppo.desired_kl=0.005" "P29 P28 39321600 ppo.desired_kl=0.0025" \
              "P33 P29 39321600 env.r_bound=30" \
@@ -101,7 +108,11 @@ for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 3
              "P35 P34 39321600 env.r_bound=30 env.shaping_progress=3.0" \
              "P36 P35 39321600 env.r_bound=30 env.shaping_progress=3.0" \
              "P37 P36 39321600 env.r_bound=30 env.shaping_progress=3.0" \
-             "P38 P37 39321600 env.r_bound=30 env.shaping_progress=3.0"; do
+             "P38 P37 39321600 env.r_bound=30 env.shaping_progress=3.0" \
+             "P39 P38 39321600 env.r_bound=30 env.shaping_progress=3.0" \
+             "P40 P39 39000000 env.r_bound=30 env.shaping_progress=3.0" \
+             "P41e P40 39000000 env.r_bound=30 env.shaping_progress=3.0 ppo.entropy_coef=0.0" \
+             "P42 P41e 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0"; do
   read -r p from steps sets <<< "$stage"
   keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24 and later keep 5 checkpoints
   more=(); for kv in $sets; do more+=(--set "$kv"); done
