@@ -250,6 +250,24 @@ def test_heading_frame_observation():
         EnvConfig(obs_frame="body")
 
 
+def test_height_observation_appends_the_height_above_the_floor():
+    """``obs_height``: the layout test's state at z_q = 3 m gives the same 37 values and a
+    38th, (3 - 0.1) / 3 = 0.9667 (workspace floor 0.1 m, k_q[2] = 3 m); at z_q = 0.4 m,
+    0.1; the env reports 38 observations; a non-boolean value is refused."""
+    s = reset_1(jax.random.PRNGKey(2)).pipeline_state
+    cfg_z = HOVER_CFG.replace(obs_height=True)
+    for z, want in ((3.0, 2.9 / 3.0), (0.4, 0.1)):
+        sys = dyn.make_state(P, np.array([1.0, 2.0, z]), v_q=[0.5, -1.0, 2.0])
+        ps = s.replace(sys=sys)
+        base, o = np.asarray(observation(HOVER_CFG, ps)), np.asarray(observation(cfg_z, ps))
+        assert o.shape == (38,)
+        np.testing.assert_array_equal(o[:37], base)
+        assert o[37] == pytest.approx(want, abs=1e-6)
+    assert AsterEnv(cfg_z).observation_size == 38 and HOVER_ENV.observation_size == 37
+    with pytest.raises(ValueError, match="obs_height"):
+        EnvConfig(obs_height="yes")
+
+
 def test_expert_mask_is_inverted_gate_or_upside_down_body():
     """``AsterEnv.expert_mask``: True when the current waypoint (not the next) is inverted or
     the body's thrust axis points below the horizontal, in both observation frames, for a

@@ -304,6 +304,33 @@ def test_init_policy_starts_a_new_run_from_saved_weights(tmp_path):
     assert not (tmp_path / "e").exists()  # refused before anything was written
 
 
+def test_widen_observation_keeps_the_policy_and_value_whatever_the_new_input():
+    """``widen_observation`` (``init_policy`` of a 37-value policy for ``env.obs_height``'s
+    38): on 64 random observations, with the 38th value random in [-3, 3], the widened
+    networks give the old ones' actions and values exactly; a nonzero weight on the new input
+    would change them (the check can fail); narrowing is refused."""
+    from aster_jax.networks import NetworkConfig
+
+    import jax
+
+    old_net = make_networks(NetworkConfig(observation_size=37))
+    new_net = make_networks(NetworkConfig(observation_size=38))
+    params = old_net.init(jax.random.PRNGKey(0))
+    wide = T.widen_observation(params, 38)
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(64, 37)).astype(np.float32)
+    obs38 = np.concatenate([obs, rng.uniform(-3, 3, size=(64, 1)).astype(np.float32)], axis=1)
+    np.testing.assert_array_equal(new_net.deterministic_action(wide, obs38), old_net.deterministic_action(params, obs))
+    np.testing.assert_array_equal(new_net.value(wide, obs38), old_net.value(params, obs))
+    k = wide.policy["params"]["hidden_0"]["kernel"]
+    poked = wide.replace(policy={"params": {**wide.policy["params"],
+                                            "hidden_0": {**wide.policy["params"]["hidden_0"], "kernel": k.at[37].set(1.0)}}})
+    assert np.abs(np.asarray(new_net.dist_params(poked, obs38)) - np.asarray(new_net.dist_params(wide, obs38))).max() > 1e-3
+    assert wide.obs_stats.mean.shape == (38,) and float(wide.obs_stats.std[37]) == 1.0
+    with pytest.raises(T.TrainError, match="37 observations cannot start one for 36"):
+        T.widen_observation(params, 36)
+
+
 def test_expert_coef_needs_an_expert_policy_and_a_mask(tmp_path):
     with pytest.raises(T.TrainError, match="needs expert_policy"):
         T.train(T.preset("point_mass"), tmp_path / "a", overrides=SMALL + ["ppo.expert_coef=1.0"], progress=False,

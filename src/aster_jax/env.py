@@ -32,6 +32,7 @@ Observation (37,), in this order (SPEC §5; rotation matrices flattened row-majo
     [21:24] v_l / k_v
     [24:33] vec(R_T^W)       current waypoint frame
     [33:37] a_prev           the previous (clipped) action, in [-1, 1]
+    [37]    (z_q - z_lo) / k_q[2]   only with ``EnvConfig.obs_height`` (not in the paper)
 
 Episode semantics (docs/CONTRACTS.md): on the step where an episode ends ``done == 1``,
 ``reward`` is the reward of that final transition, ``info["truncation"] == 1`` (and
@@ -120,6 +121,15 @@ class EnvConfig:
     is along z_W and the task is the same at every heading, so this observation is the same
     for two situations that differ by a turn about z_W (``observation``); the policy need
     not learn each manoeuvre once per gate heading. Still 37 values."""
+    obs_height: bool = False
+    """append the quadrotor's height above the workspace floor to the observation (not in the
+    paper; False: the paper's 37 values): value 37 is ``(z_q - workspace_lo[2]) / k_q[2]``,
+    so the observation has 38 values. The paper's observation holds only vectors relative to
+    the quadrotor, so a policy cannot tell a gate 0.5 m above the floor, where the payload
+    hanging ``l`` below it clears the floor by 0.1 m, from one at 3 m; most crashes of the
+    shipped policy are the payload hitting the floor near gates below 1 m
+    (``results/trials/2026-12-18-height``). ``init_policy`` from a 37-value policy starts
+    with zero weights on this input (``train.widen_observation``)."""
     sigma_p: float = 3.0
     """1/m, decay of the traversal position reward lambda_1 exp(-sigma_p |dx_q1|) (Table I)."""
     sigma_theta: float = 2.0
@@ -314,6 +324,8 @@ def _validate(cfg: EnvConfig) -> None:
         fail("waypoint_timeout_s", "must be None or a positive number of seconds")
     if cfg.obs_frame not in OBS_FRAMES:
         fail("obs_frame", f"must be one of {OBS_FRAMES}")
+    if not isinstance(cfg.obs_height, (bool, np.bool_)):
+        fail("obs_height", "must be true or false")
     for name in ("shaping_attitude", "shaping_progress"):
         if not number(getattr(cfg, name)) or getattr(cfg, name) < 0:
             fail(name, "must be a finite number >= 0")
@@ -472,7 +484,8 @@ def heading_frame(wp_rot: jax.Array) -> jax.Array:
 
 
 def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
-    """The 37 scaled values of the module docstring, for the state ``s``."""
+    """The 37 scaled values of the module docstring (38 with ``cfg.obs_height``), for the
+    state ``s``."""
     sys = s.sys
     R = so3.quat_to_rot(sys.quat)
     rot_T = s.wp_rot[0]
@@ -493,7 +506,7 @@ def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
         frame(sys.v_l) / k_v,
         frame(rot_T).reshape(9),
         s.prev_action,
-    ])
+    ] + ([(sys.x_q[2:3] - cfg.workspace_lo[2]) / k_q[2]] if cfg.obs_height else []))
     return jnp.nan_to_num(obs, nan=0.0, posinf=1e3, neginf=-1e3)
 
 
@@ -594,7 +607,7 @@ class AsterEnv(brax_base.Env):
 
     @property
     def observation_size(self) -> int:
-        return OBS_SIZE
+        return OBS_SIZE + int(self.cfg.obs_height)
 
     expert_mask = staticmethod(inverted_flight)
 

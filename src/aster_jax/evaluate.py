@@ -492,9 +492,6 @@ def load_eval_policy(path: str | os.PathLike):
     except train.TrainError as e:
         raise EvalError(str(e)) from None
     net = policy.network
-    if (net.observation_size, net.action_size) != (37, 4):
-        raise EvalError(f"{path}: the policy maps {net.observation_size} -> {net.action_size} values, not the "
-                        f"ASTER task's 37 -> 4 (trained on another task?)")
     cfg_file = _find_run_config(path.absolute())
     env_config = EnvConfig()
     run_dir = cfg_file.parent if cfg_file is not None else path
@@ -509,6 +506,10 @@ def load_eval_policy(path: str | os.PathLike):
             if isinstance(e, EvalError):
                 raise
             raise EvalError(f"{cfg_file}: cannot read the run's env config ({e})") from None
+    n_obs = 37 + int(env_config.obs_height)
+    if (net.observation_size, net.action_size) != (n_obs, 4):
+        raise EvalError(f"{path}: the policy maps {net.observation_size} -> {net.action_size} values, not the "
+                        f"ASTER task's {n_obs} -> 4 of its run's env config (trained on another task?)")
     return policy, env_config, run_dir
 
 

@@ -809,10 +809,34 @@ def _policy_params(path: str, network: NetworkConfig, what: str) -> PolicyParams
         raise TrainError(f"{what}: {e}") from None
     mine, theirs = dataclasses.asdict(network), dataclasses.asdict(policy.network)
     diff = sorted(k for k in mine if k != "init_std" and mine[k] != theirs.get(k))
+    if what == "init_policy" and diff == ["observation_size"] and theirs["observation_size"] < mine["observation_size"] \
+            and not policy.network.normalize_observations:
+        return widen_observation(policy.params, mine["observation_size"])  # e.g. 37 -> 38 (env.obs_height)
     if diff:
         raise TrainError(f"{what}: {path} has other networks ({', '.join(f'{k}={theirs.get(k)}' for k in diff)}) "
                          f"than this run ({', '.join(f'{k}={mine[k]}' for k in diff)})")
     return policy.params
+
+
+def widen_observation(params: PolicyParams, size: int) -> PolicyParams:
+    """``params`` of a policy (without observation statistics) for ``n`` observations, as one
+    for ``size >= n`` whose first ``n`` inputs are the old ones: the policy and value MLPs get
+    zero first-layer weights on the new inputs, so both compute what they did, whatever the
+    new inputs hold, until training moves those weights (``EnvConfig.obs_height``)."""
+    def widen(module):
+        kernel = jnp.asarray(module["params"]["hidden_0"]["kernel"])
+        pad = jnp.zeros((size - kernel.shape[0], kernel.shape[1]), kernel.dtype)
+        first = {**module["params"]["hidden_0"], "kernel": jnp.concatenate([kernel, pad], axis=0)}
+        return {**module, "params": {**module["params"], "hidden_0": first}}
+
+    stats = params.obs_stats
+    n = int(stats.mean.shape[-1])
+    if n > size:
+        raise TrainError(f"init_policy: a policy for {n} observations cannot start one for {size}")
+    grow = lambda x, v: jnp.concatenate([jnp.asarray(x), jnp.full((size - n,), v, jnp.asarray(x).dtype)])  # noqa: E731
+    stats = stats.replace(mean=grow(stats.mean, 0.0), std=grow(stats.std, 1.0),
+                          summed_variance=grow(stats.summed_variance, 0.0))
+    return PolicyParams(policy=widen(params.policy), value=widen(params.value), obs_stats=stats)
 
 
 def _with_initial_policy(state: ppo.TrainState, params: PolicyParams) -> ppo.TrainState:
