@@ -3,7 +3,8 @@
 //   aster_policy_check POLICY.ts OBSERVATIONS.f32 ACTIONS.f32 [--tol 1e-5] [--bench N]
 //
 // Loads the TorchScript module written by `aster-jax export`, runs it on the recorded
-// observations (float32 little-endian, row-major [N, 37]; physical units, see policy.json)
+// observations (float32 little-endian, row-major [N, D], D = 37, or 38 for a policy trained with
+// env.obs_height: D is the observation floats over N = action floats / 4; physical units, see policy.json)
 // one at a time (as in the control loop) and as one batch, compares with the JAX policy's
 // actions ([N, 4]), checks that a wrong-size observation is refused, and times one-observation
 // inference on one thread. Prints one JSON line; exit status 0 iff every |error| <= tol.
@@ -23,7 +24,6 @@
 
 namespace {
 
-constexpr int64_t kObs = 37;
 constexpr int64_t kAct = 4;
 
 std::vector<float> read_f32(const std::string& path) {
@@ -88,10 +88,12 @@ int main(int argc, char** argv) {
     std::cerr << "error: " << e.what() << "\n";
     return 2;
   }
-  const int64_t n = static_cast<int64_t>(obs.size()) / kObs;
-  if (n == 0 || static_cast<int64_t>(obs.size()) != n * kObs || static_cast<int64_t>(act.size()) != n * kAct) {
+  const int64_t n = static_cast<int64_t>(act.size()) / kAct;
+  const int64_t kObs = n > 0 ? static_cast<int64_t>(obs.size()) / n : 0;
+  if (n == 0 || static_cast<int64_t>(act.size()) != n * kAct || static_cast<int64_t>(obs.size()) != n * kObs ||
+      (kObs != 37 && kObs != 38)) {
     std::cerr << "error: " << obs.size() << " observation floats and " << act.size()
-              << " action floats are not N x 37 and N x 4\n";
+              << " action floats are not N x 37 (or N x 38) and N x 4\n";
     return 2;
   }
 
@@ -142,11 +144,11 @@ int main(int argc, char** argv) {
   std::string refusal_json;
   for (char c : refusal) refusal_json += (c == '"' || c == '\\') ? std::string("\\") + c : std::string(1, c);
   std::printf(
-      "{\"ok\": %s, \"samples\": %lld, \"tol\": %.1e, \"max_abs_err_single\": %.3e, \"max_abs_err_batch\": %.3e, "
+      "{\"ok\": %s, \"samples\": %lld, \"observation_size\": %lld, \"tol\": %.1e, \"max_abs_err_single\": %.3e, \"max_abs_err_batch\": %.3e, "
       "\"command_at_zero_action\": [%.6f, %.6f, %.6f, %.6f], \"wrong_size_refused\": %s, \"refusal\": \"%s\", "
       "\"sidecar_bytes\": %zu, \"latency_us\": {\"runs\": %d, \"median\": %.2f, \"p99\": %.2f, \"max\": %.2f, "
       "\"mean\": %.2f}, \"threads\": %d}\n",
-      ok ? "true" : "false", static_cast<long long>(n), tol, err_single, err_batch, cmd[0].item<double>(),
+      ok ? "true" : "false", static_cast<long long>(n), static_cast<long long>(kObs), tol, err_single, err_batch, cmd[0].item<double>(),
       cmd[1].item<double>(), cmd[2].item<double>(), cmd[3].item<double>(), refused ? "true" : "false",
       refusal_json.c_str(), extra["aster_policy.json"].size(), bench, percentile(us, 0.5), percentile(us, 0.99),
       *std::max_element(us.begin(), us.end()), mean, at::get_num_threads());

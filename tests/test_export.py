@@ -315,7 +315,7 @@ def test_package_imports_without_torch_and_export_says_what_to_install():
 
 # ----------------------------------------------------------------------------- C++ (LibTorch)
 @pytest.mark.slow
-def test_cpp_libtorch_check_builds_and_matches_jax(exported, tmp_path):
+def test_cpp_libtorch_check_builds_and_matches_jax(exported, tmp_path, demo):
     """Builds deploy/ against the torch wheel's libtorch and runs it: ~35 s compile plus a few
     seconds on this 2-core machine (fresh build directory)."""
     t0 = time.perf_counter()
@@ -330,6 +330,17 @@ def test_cpp_libtorch_check_builds_and_matches_jax(exported, tmp_path):
     t_max = float(DynamicsParams.nominal().T_max)
     np.testing.assert_allclose(report["command_at_zero_action"], [t_max / 2, 0, 0, 0], rtol=1e-6)
     assert report["latency_us"]["median"] < 10_000  # inside the 10 ms control period
+    assert report["observation_size"] == 37
+    # the same binary on a 38-value policy (env.obs_height): sizes from the check files
+    _height_run(tmp_path / "run38", demo)
+    export.export_policy(tmp_path / "run38", tmp_path / "out38", check_samples=200)
+    proc = subprocess.run([str(tmp_path / "build" / "aster_policy_check"), *(str(tmp_path / "out38" / f) for f in
+                           ("policy.ts", "check_observations.f32", "check_actions.f32")), "--bench", "50"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:] + proc.stdout[-2000:]
+    report38 = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report38["ok"] and report38["samples"] == 200 and report38["observation_size"] == 38
+    assert report38["max_abs_err_single"] <= TOL and "observation must have 38 values" in report38["refusal"]
     print(f"C++ build and check: {time.perf_counter() - t0:.1f} s")
 
 
@@ -345,3 +356,46 @@ def test_heading_frame_run_exports_its_observation_layout():
                                                "v_l": "H", "R_T^W": "H<-T", "a_prev": "-"}
     with pytest.raises(export.ExportError, match="obs_frame"):
         export.observation_layout("body")
+
+
+def _height_run(run: Path, demo):
+    """The demo policy widened to 38 inputs (``env.obs_height``) with weight 2 on the height,
+    saved as a finished run RUN/policy with an ``obs_height`` config; ``(network, params)``."""
+    net38 = NetworkConfig(observation_size=38, normalize_observations=demo[0].normalize_observations)
+    wide = train.widen_observation(demo[1], 38)
+    layers = dict(wide.policy["params"])
+    layers["hidden_0"] = {**layers["hidden_0"], "kernel": layers["hidden_0"]["kernel"].at[37].set(2.0)}
+    wide = wide.replace(policy={"params": layers})
+    train.save_policy(run / "policy", net38, wide)
+    (run / "config.json").write_text(json.dumps({"task": "aster", "env": {"obs_height": True}}))
+    return net38, wide
+
+
+def test_height_observation_run_exports_38_inputs(tmp_path, demo):
+    """A run with ``env.obs_height`` (38 observations): the demo policy widened to 38 inputs
+    with weight on the height, saved with such a config, exports with the height appended
+    to the layout (index 37, physical metres, k_z = k_q[2] = 3 m); torch and TorchScript match
+    JAX on the check observations, whose height column changes the actions (the check can
+    fail); without the config the same policy is refused as not the 37-value one."""
+    run = tmp_path / "run"
+    net38, wide = _height_run(run, demo)
+    result = export.export_policy(run, tmp_path / "out", check_samples=256)
+    side = result.sidecar
+    assert side["network"]["observation_size"] == side["observation"]["size"] == 38
+    last = side["observation"]["layout"][-1]
+    assert last["name"] == "h_q" and last["index"] == [37, 38] and last["env_scale"]["value"] == [3.0]
+    assert max(result.max_abs_err.values()) <= TOL
+    obs = export.sample_observations(256, 0, obs_height=True)
+    assert obs.shape == (256, 38)
+    np.testing.assert_array_equal(obs[:, :37], export.sample_observations(256, 0))
+    act = jax.jit(make_networks(net38).deterministic_action)
+    module = export.load_exported(tmp_path / "out")
+    with torch.no_grad():
+        got = module(torch.from_numpy(obs * export.observation_scale(obs_height=True))).numpy()
+    np.testing.assert_allclose(got, np.asarray(act(wide, obs)), rtol=0, atol=TOL)
+    moved = obs.copy()
+    moved[:, 37] += 0.5
+    assert np.abs(np.asarray(act(wide, moved)) - np.asarray(act(wide, obs))).max() > 1e-2
+    (run / "config.json").write_text(json.dumps({"task": "aster", "env": {}}))
+    with pytest.raises(export.NotAPolicyError, match="38 observations .* \\(37 -> 4\\)"):
+        export.export_policy(run, tmp_path / "out2", check_samples=16)

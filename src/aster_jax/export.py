@@ -74,9 +74,18 @@ _HEADING = ("H = rot_z(psi): the world frame turned about z_W to the heading psi
             "x_T (its horizontal part), env.obs_frame = 'heading'")
 
 
-def observation_layout(obs_frame: str = "world") -> tuple:
+# The 38th value of a run with ``env.obs_height`` (not in the paper).
+HEIGHT_ENTRY = ("h_q", 1, "W", "m", "k_z",
+                "z_q - workspace_lo[2]: quadrotor height above the workspace floor (env.obs_height; "
+                "k_z = k_q[2])")
+
+
+def observation_layout(obs_frame: str = "world", obs_height: bool = False) -> tuple:
     """``OBSERVATION_LAYOUT`` for a run's ``env.obs_frame``: ``"world"`` as is; ``"heading"``
-    with the world vectors and R_T^W expressed in the heading frame ``H`` (``env.heading_frame``)."""
+    with the world vectors and R_T^W expressed in the heading frame ``H`` (``env.heading_frame``);
+    with ``obs_height``, ``HEIGHT_ENTRY`` appended (a turn about z_W leaves it unchanged)."""
+    if obs_height:
+        return observation_layout(obs_frame) + (HEIGHT_ENTRY,)
     if obs_frame == "world":
         return OBSERVATION_LAYOUT
     if obs_frame != "heading":
@@ -172,14 +181,16 @@ def __getattr__(name: str):  # ``export.TorchPolicy`` without importing torch at
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def observation_scale(input_units: str = "physical", k_q=K_Q, k_v=K_V, k_l=K_L) -> np.ndarray:
+def observation_scale(input_units: str = "physical", k_q=K_Q, k_v=K_V, k_l=K_L,
+                      obs_height: bool = False) -> np.ndarray:
     """(37,) divisor from the module input to the env's observation: k for each entry
-    (1 for rotations and ``a_prev``) with ``physical`` inputs, all ones with ``scaled`` ones."""
+    (1 for rotations and ``a_prev``) with ``physical`` inputs, all ones with ``scaled`` ones;
+    (38,) with ``obs_height`` (``k_z = k_q[2]`` for the height)."""
     if input_units not in ("physical", "scaled"):
         raise ExportError(f"input_units must be 'physical' or 'scaled', got {input_units!r}")
-    ks = {"k_q": k_q, "k_v": k_v, "k_l": k_l}
+    ks = {"k_q": k_q, "k_v": k_v, "k_l": k_l, "k_z": (k_q[2],)}
     parts = [np.asarray(ks[key], np.float32) if key else np.ones(size, np.float32)
-             for _, size, _, _, key, _ in OBSERVATION_LAYOUT]
+             for _, size, _, _, key, _ in observation_layout("world", obs_height)]
     scale = np.concatenate(parts)
     return scale if input_units == "physical" else np.ones_like(scale)
 
@@ -201,6 +212,7 @@ def torch_policy(network, params, *, obs_scale=None, t_max: float | None = None,
                                    network.activation)
     if obs_scale is None:
         obs_scale = observation_scale() if network.observation_size == OBSERVATION_SIZE else \
+            observation_scale(obs_height=True) if network.observation_size == OBSERVATION_SIZE + 1 else \
             np.ones(network.observation_size, np.float32)
     k = np.asarray(obs_scale, np.float32)
     if network.normalize_observations:
@@ -371,6 +383,7 @@ def task_constants(run_config: dict | None) -> dict:
     return {"k_q": vec("k_q", K_Q), "k_v": vec("k_v", K_V), "k_l": vec("k_l", K_L),
             "T_max": float(params.T_max), "omega_max": [float(v) for v in params.omega_max],
             "rate_hz": 1.0 / float(params.dt), "obs_frame": str(env.get("obs_frame", "world")),
+            "obs_height": bool(env.get("obs_height", False)),
             "from": "the run's config (env.k_q, env.k_v, env.k_l, env.dynamics over DynamicsParams.nominal())"
                     if env else "defaults: paper Table I, DynamicsParams.nominal() (the run recorded no env config)"}
 
@@ -397,11 +410,15 @@ def _small_rotations(rng: np.random.Generator, n: int, max_angle: float) -> np.n
     return np.eye(3) + np.sin(angle) * hat + (1.0 - np.cos(angle)) * hat @ hat
 
 
-def sample_observations(n: int, seed: int = 0) -> np.ndarray:
+def sample_observations(n: int, seed: int = 0, obs_height: bool = False) -> np.ndarray:
     """``(n, 37)`` env-scaled observations for parity checks: half uniform random (scaled
     vectors in [-2, 2], random rotations, actions in [-1, 1]), half structured (hover below
     and in front of upright and inverted gates, payload on the cable sphere, saturated actions,
-    large values)."""
+    large values). ``(n, 38)`` with ``obs_height``: the 37 and a height in [0, 8] m / k_z
+    (the same 37 as without it)."""
+    if obs_height:
+        h = np.random.default_rng([seed, 38]).uniform(0.0, 8.0, (n, 1)) / K_Q[2]
+        return np.concatenate([sample_observations(n, seed), h.astype(np.float32)], axis=1)
     rng = np.random.default_rng(seed)
     n_rand = n // 2
     n_struct = n - n_rand
@@ -488,10 +505,10 @@ def _versions() -> dict:
 
 def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, files: dict) -> dict:
     net = source.policy.network
-    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"])
+    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"])
     layout, start = [], 0
-    for name, size, frame, unit, key, definition in observation_layout(consts["obs_frame"]):
-        k = consts.get(key) if key else None
+    for name, size, frame, unit, key, definition in observation_layout(consts["obs_frame"], consts["obs_height"]):
+        k = (consts["k_q"][2],) if key == "k_z" else consts.get(key) if key else None
         layout.append({"name": name, "index": [start, start + size], "size": size, "frame": frame,
                        "unit": unit if input_units == "physical" or k is None else f"{unit} / {key}",
                        "env_scale": {"key": key, "value": list(k)} if k else None, "definition": definition})
@@ -501,7 +518,8 @@ def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, f
         "files": files,
         "module": {
             "torch_class": "aster_jax.export.TorchPolicy", "rebuild": "aster_jax.export.load_exported(DIR)",
-            "torchscript": "torch::jit::load(policy.ts); forward(obs float32 [B, 37] or [37]) -> action [B, 4]; "
+            "torchscript": f"torch::jit::load(policy.ts); forward(obs float32 [B, {net.observation_size}] or "
+                           f"[{net.observation_size}]) -> action [B, 4]; "
                            "method command(action) -> [T_N, wx, wy, wz]",
             "forward": "action = tanh(out(act(hidden.1(act(hidden.0((obs - obs_offset) / obs_scale))))))",
             "layer_map": {f"hidden_{i}": f"hidden.{i}" for i in range(len(net.hidden_sizes))} |
@@ -515,7 +533,8 @@ def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, f
             "layout": layout, "vec_order": _VEC,
             "scaling": {"k_q_m": list(consts["k_q"]), "k_v_m_s": list(consts["k_v"]),
                         "k_l_m": list(consts["k_l"]), "from": consts["from"],
-                        "env_observation": "dx_q/k_q, v/k_v, x_l^B/k_l (rotations and a_prev unscaled)"},
+                        "env_observation": "dx_q/k_q, v/k_v, x_l^B/k_l (rotations and a_prev unscaled)"
+                                           + (", h_q/k_q[2]" if consts["obs_height"] else "")},
             "input_map": "x = (obs - obs_offset) / obs_scale, obs_offset = k * mean, obs_scale = k * std "
                          "(k: the scaling above for physical inputs, else 1; mean/std: the policy's running "
                          "statistics, 0/1 when not normalised)",
@@ -569,14 +588,16 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
     source = load_checkpoint(policy_path)
     consts = task_constants(source.run_config)
     net = source.policy.network
-    if (net.observation_size, net.action_size) != (OBSERVATION_SIZE, ACTION_SIZE):
+    n_obs = OBSERVATION_SIZE + int(consts["obs_height"])
+    if (net.observation_size, net.action_size) != (n_obs, ACTION_SIZE):
         raise NotAPolicyError(f"{source.path}: a policy for {net.observation_size} observations and "
-                              f"{net.action_size} actions, not the ASTER flight policy (37 -> 4)")
+                              f"{net.action_size} actions, not the ASTER flight policy ({n_obs} -> 4) "
+                              f"of its run's env config")
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ExportError(f"--out {out_dir} is a file")
     out_dir.mkdir(parents=True, exist_ok=True)
-    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"])
+    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"])
     module = torch_policy(net, source.policy.params, obs_scale=scale, t_max=consts["T_max"],
                           omega_max=consts["omega_max"])
 
@@ -591,7 +612,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
         scripted.save(str(out_dir / files["torchscript"]), _extra_files={"aster_policy.json": json.dumps(sidecar)})
 
     # Parity on check observations, with the files as written (reloaded).
-    env_obs = sample_observations(check_samples, seed)
+    env_obs = sample_observations(check_samples, seed, consts["obs_height"])
     inputs = (env_obs * scale).astype(np.float32)
     jax_actions = np.asarray(source.policy(env_obs), np.float32)
     with torch.no_grad():
@@ -605,7 +626,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
     jax_actions.astype("<f4").tofile(out_dir / files["check_actions"])
     sidecar["parity"] = {"samples": check_samples, "tolerance": PARITY_TOLERANCE,
                          "max_abs_err": errs, "check_files": "float32 little-endian row-major, "
-                         f"[{check_samples}, 37] module inputs and [{check_samples}, 4] JAX actions"}
+                         f"[{check_samples}, {n_obs}] module inputs and [{check_samples}, 4] JAX actions"}
     sidecar["sha256"] = {role: _file_sha256(out_dir / name) for role, name in files.items()
                          if name and role != "sidecar"}
     (out_dir / files["sidecar"]).write_text(json.dumps(sidecar, indent=2) + "\n")
@@ -622,7 +643,7 @@ def _export_onnx(module, path: Path, inputs: np.ndarray, jax_actions: np.ndarray
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             # The TorchScript-based exporter needs only ``onnx`` (the default one also onnxscript).
-            torch.onnx.export(module, (torch.zeros(1, OBSERVATION_SIZE),), str(path), input_names=["obs"],
+            torch.onnx.export(module, (torch.zeros(1, module.observation_size),), str(path), input_names=["obs"],
                               output_names=["action"], dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
                               dynamo=False)
     except (ImportError, torch.onnx.OnnxExporterError) as e:
