@@ -541,6 +541,29 @@ def test_progress_shaping_pays_the_distance_closed_toward_the_current_gate():
         HOVER_CFG.replace(shaping_progress=-1.0)
 
 
+def test_floor_shaping_costs_in_proportion_to_the_payload_depth_into_the_margin():
+    """``shaping_floor``: hovering at rest with the payload hanging 0.4 m below, by hand:
+    payload 0.05 m above the floor (z_l = 0.15, floor 0.1) costs 1.5 * (0.3 - 0.05) / 0.3 =
+    1.25 per step; 0.30 m above it, nothing; 0.20 m above, 0.5. One 10 ms hover step
+    moves the payload by well under a millimetre, hence the tolerance."""
+    cfg = HOVER_CFG.replace(shaping_floor=1.5)
+    env_on = AsterEnv(cfg)
+    s0 = jax.jit(env_on.reset)(jax.random.PRNGKey(4))
+    step_on = jax.jit(env_on.step)
+    for above, want in ((0.05, 1.25), (0.30, 0.0), (0.20, 0.5), (1.5, 0.0)):
+        sys = dyn.make_state(P, jnp.array([0.0, 0.0, 0.1 + above + 0.4]))
+        assert float(sys.x_l[2]) == pytest.approx(0.1 + above, abs=1e-6)
+        s = s0.replace(pipeline_state=s0.pipeline_state.replace(sys=sys))
+        on = step_on(s, jnp.asarray(HOVER_ACTION))
+        off = step_1(s.replace(pipeline_state=s.pipeline_state), jnp.asarray(HOVER_ACTION))
+        assert float(on.metrics["reward/shaping"]) == pytest.approx(-want, abs=0.005)
+        assert float(on.reward - off.reward) == pytest.approx(-want, abs=0.005)
+    with pytest.raises(ValueError, match="shaping_floor"):
+        HOVER_CFG.replace(shaping_floor=-1.0)
+    with pytest.raises(ValueError, match="floor_margin"):
+        HOVER_CFG.replace(floor_margin=0.0)
+
+
 def test_inverted_tolerance_curriculum_shrinks_linearly_and_only_for_inverted_training_gates():
     from aster_jax.env import eps_for_waypoint
 

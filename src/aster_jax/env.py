@@ -208,6 +208,15 @@ class EnvConfig:
     current before the step, i.e. the distance gained toward it; added to ``reward/shaping``.
     Over one approach it sums to ``shaping_progress`` times the distance closed, so it pays
     for getting to the gate, and more per second for getting there faster."""
+    shaping_floor: float = 0.0
+    """per step, an opt-in penalty for the payload near the workspace floor (not in the paper;
+    0: off): ``reward -= shaping_floor * clip((floor_margin - (z_l' - workspace_lo[2])) /
+    floor_margin, 0, 1)``, i.e. 0 while the payload is ``floor_margin`` or more above the
+    floor, growing linearly to ``shaping_floor`` at it (where ``r_bound`` ends the episode);
+    added to ``reward/shaping``. Most crashes of the shipped policy are the payload hitting
+    the floor near low gates (``results/trials/2026-12-18-height``); this warns before it."""
+    floor_margin: float = 0.3
+    """m, the height above the floor below which ``shaping_floor`` starts to cost."""
     eps_inverted_start: Optional[float] = None
     """deg, opt-in curriculum on the attitude tolerance of INVERTED training waypoints (not in
     the paper; None: off): it starts at this value and shrinks linearly to ``eps_theta`` over
@@ -326,7 +335,9 @@ def _validate(cfg: EnvConfig) -> None:
         fail("obs_frame", f"must be one of {OBS_FRAMES}")
     if not isinstance(cfg.obs_height, (bool, np.bool_)):
         fail("obs_height", "must be true or false")
-    for name in ("shaping_attitude", "shaping_progress"):
+    if not number(cfg.floor_margin) or cfg.floor_margin <= 0:
+        fail("floor_margin", "must be a positive number of metres")
+    for name in ("shaping_attitude", "shaping_progress", "shaping_floor"):
         if not number(getattr(cfg, name)) or getattr(cfg, name) < 0:
             fail(name, "must be a finite number >= 0")
     for name in ("L", "episode_length_s", "shaping_sigma"):
@@ -691,6 +702,9 @@ class AsterEnv(brax_base.Env):
             shaping = shaping + jnp.where(terminated, 0.0, phi1) - phi0
         if cfg.shaping_progress > 0.0:  # static; ``dist`` is already |x_q' - p_wp| for this waypoint
             shaping = shaping + cfg.shaping_progress * (jnp.linalg.norm(s.sys.x_q - s.wp_pos[0]) - dist)
+        if cfg.shaping_floor > 0.0:  # static
+            depth = (cfg.floor_margin - (sys1.x_l[2] - cfg.workspace_lo[2])) / cfg.floor_margin
+            shaping = shaping - cfg.shaping_floor * jnp.clip(depth, 0.0, 1.0)
         terms["reward/shaping"] = shaping
         reward = reward + shaping
         s1 = s.replace(sys=sys1, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=n1, prev_action=a, t=t1,
