@@ -8,6 +8,7 @@ constant velocity (thrust (m_q + m_l) g balances gravity, tension m_l g holds th
 """
 
 import argparse
+import dataclasses
 import json
 import math
 
@@ -293,3 +294,28 @@ def test_reproduce_paper_table4_quick_writes_markdown_csv_and_figure(untrained_p
     assert len(rows) == 3 and rows[1].startswith("single_loop,3,0,crash (quad_wall)")
     assert (tmp_path / "table4_loops.png").stat().st_size > 10_000
     assert rp.main(["table2", str(tmp_path / "nope"), "--quick", "--out", str(tmp_path)]) == 2
+
+
+def test_a_height_observation_policy_flies_as_the_37_value_one_it_was_widened_from(tmp_path):
+    """``env.obs_height``: the shipped policy widened to 38 inputs (zero weights on the height,
+    ``train.widen_observation``), saved with an ``obs_height`` run config, is loaded by
+    ``load_eval_policy`` with that config and flies the ribbon exactly as the shipped one
+    (same waypoints, time, speeds); without the config it is refused as a 38 -> 4 policy."""
+    from aster_jax import train
+
+    shipped, cfg37, _ = ev.load_eval_policy(Path(__file__).resolve().parents[1] / "results" / "policy")
+    run = tmp_path / "run"
+    train.save_policy(run / "policy", dataclasses.replace(shipped.network, observation_size=38),
+                      train.widen_observation(shipped.params, 38))
+    (run / "config.json").write_text(json.dumps({"task": "aster", "env": cfg37.replace(obs_height=True).to_dict()}))
+    wide, cfg38, _ = ev.load_eval_policy(run)
+    assert cfg38.obs_height and wide.network.observation_size == 38
+    ribbon = [tr.named_track("ribbon")]
+    a = ev.evaluate_tracks(shipped, ribbon, ev.eval_env_config(cfg37, tracks=ribbon)).metrics[0]
+    b = ev.evaluate_tracks(wide, ribbon, ev.eval_env_config(cfg38, tracks=ribbon)).metrics[0]
+    assert a["success"] and a["waypoints_passed"] == 3
+    for k in ("waypoints_passed", "success", "completion_time_s", "avg_speed_mps", "max_speed_mps"):
+        assert a[k] == pytest.approx(b[k], abs=1e-4), k
+    (run / "config.json").write_text(json.dumps({"task": "aster", "env": cfg37.to_dict()}))
+    with pytest.raises(ev.EvalError, match="maps 38 -> 4 values, not the ASTER task's 37 -> 4"):
+        ev.load_eval_policy(run)
