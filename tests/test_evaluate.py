@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
