@@ -296,6 +296,11 @@ class EnvConfig:
     def episode_steps(self) -> int:
         return max(1, int(round(self.episode_length_s / self.dt)))
 
+    @property
+    def observation_size(self) -> int:
+        """37, or 38 with ``obs_height``."""
+        return OBS_SIZE + int(self.obs_height)
+
     def to_dict(self) -> dict:
         """Plain-Python view (for JSON next to checkpoints)."""
         out = {}
@@ -618,7 +623,7 @@ class AsterEnv(brax_base.Env):
 
     @property
     def observation_size(self) -> int:
-        return OBS_SIZE + int(self.cfg.obs_height)
+        return self.cfg.observation_size
 
     expert_mask = staticmethod(inverted_flight)
 

@@ -506,7 +506,7 @@ def load_eval_policy(path: str | os.PathLike):
             if isinstance(e, EvalError):
                 raise
             raise EvalError(f"{cfg_file}: cannot read the run's env config ({e})") from None
-    n_obs = 37 + int(env_config.obs_height)
+    n_obs = env_config.observation_size
     if (net.observation_size, net.action_size) != (n_obs, 4):
         raise EvalError(f"{path}: the policy maps {net.observation_size} -> {net.action_size} values, not the "
                         f"ASTER task's {n_obs} -> 4 of its run's env config (trained on another task?)")

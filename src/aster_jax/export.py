@@ -380,7 +380,8 @@ def task_constants(run_config: dict | None) -> dict:
     except (ValueError, TypeError) as e:
         raise IncompatibleCheckpointError(f"the run's env.dynamics {dyn} is not understood: {e}") from None
     vec = lambda name, default: tuple(float(v) for v in env.get(name, default))  # noqa: E731
-    return {"k_q": vec("k_q", K_Q), "k_v": vec("k_v", K_V), "k_l": vec("k_l", K_L),
+    k_q = vec("k_q", K_Q)
+    return {"k_q": k_q, "k_z": (k_q[2],), "k_v": vec("k_v", K_V), "k_l": vec("k_l", K_L),
             "T_max": float(params.T_max), "omega_max": [float(v) for v in params.omega_max],
             "rate_hz": 1.0 / float(params.dt), "obs_frame": str(env.get("obs_frame", "world")),
             "obs_height": bool(env.get("obs_height", False)),
@@ -508,7 +509,7 @@ def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, f
     scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"])
     layout, start = [], 0
     for name, size, frame, unit, key, definition in observation_layout(consts["obs_frame"], consts["obs_height"]):
-        k = (consts["k_q"][2],) if key == "k_z" else consts.get(key) if key else None
+        k = consts.get(key) if key else None
         layout.append({"name": name, "index": [start, start + size], "size": size, "frame": frame,
                        "unit": unit if input_units == "physical" or k is None else f"{unit} / {key}",
                        "env_scale": {"key": key, "value": list(k)} if k else None, "definition": definition})

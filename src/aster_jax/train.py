@@ -819,10 +819,11 @@ def _policy_params(path: str, network: NetworkConfig, what: str) -> PolicyParams
 
 
 def widen_observation(params: PolicyParams, size: int) -> PolicyParams:
-    """``params`` of a policy (without observation statistics) for ``n`` observations, as one
-    for ``size >= n`` whose first ``n`` inputs are the old ones: the policy and value MLPs get
-    zero first-layer weights on the new inputs, so both compute what they did, whatever the
-    new inputs hold, until training moves those weights (``EnvConfig.obs_height``)."""
+    """``params`` of a policy for ``n`` observations, as one for ``size >= n`` whose first
+    ``n`` inputs are the old ones: the policy and value MLPs get zero first-layer weights on
+    the new inputs, so both compute what they did, whatever the new inputs hold, until
+    training moves those weights (``EnvConfig.obs_height``); the observation statistics get
+    mean 0 and std 1 there (``init_policy`` widens only policies that do not normalise)."""
     def widen(module):
         kernel = jnp.asarray(module["params"]["hidden_0"]["kernel"])
         pad = jnp.zeros((size - kernel.shape[0], kernel.shape[1]), kernel.dtype)
