@@ -89,16 +89,16 @@ int main(int argc, char** argv) {
     return 2;
   }
   const int64_t n = static_cast<int64_t>(act.size()) / kAct;
-  const int64_t kObs = n > 0 ? static_cast<int64_t>(obs.size()) / n : 0;
-  if (n == 0 || static_cast<int64_t>(act.size()) != n * kAct || static_cast<int64_t>(obs.size()) != n * kObs ||
-      (kObs != 37 && kObs != 38)) {
+  const int64_t obs_size = n > 0 ? static_cast<int64_t>(obs.size()) / n : 0;
+  if (n == 0 || static_cast<int64_t>(act.size()) != n * kAct || static_cast<int64_t>(obs.size()) != n * obs_size ||
+      (obs_size != 37 && obs_size != 38)) {
     std::cerr << "error: " << obs.size() << " observation floats and " << act.size()
               << " action floats are not N x 37 (or N x 38) and N x 4\n";
     return 2;
   }
 
   c10::InferenceMode guard;
-  torch::Tensor inputs = torch::from_blob(obs.data(), {n, kObs}, torch::kFloat32);
+  torch::Tensor inputs = torch::from_blob(obs.data(), {n, obs_size}, torch::kFloat32);
   torch::Tensor expected = torch::from_blob(act.data(), {n, kAct}, torch::kFloat32);
 
   // One observation at a time, as in the 100 Hz loop.
@@ -117,7 +117,7 @@ int main(int argc, char** argv) {
   // A wrong-size observation must be refused with a clear message.
   std::string refusal = "NOT REFUSED";
   try {
-    module.forward({torch::zeros({kObs - 1})});
+    module.forward({torch::zeros({obs_size - 1})});
   } catch (const std::exception& e) {  // torch::jit::JITException (a std::runtime_error)
     refusal = last_line_with(e.what(), "observation must have");
   }
@@ -148,7 +148,7 @@ int main(int argc, char** argv) {
       "\"command_at_zero_action\": [%.6f, %.6f, %.6f, %.6f], \"wrong_size_refused\": %s, \"refusal\": \"%s\", "
       "\"sidecar_bytes\": %zu, \"latency_us\": {\"runs\": %d, \"median\": %.2f, \"p99\": %.2f, \"max\": %.2f, "
       "\"mean\": %.2f}, \"threads\": %d}\n",
-      ok ? "true" : "false", static_cast<long long>(n), static_cast<long long>(kObs), tol, err_single, err_batch, cmd[0].item<double>(),
+      ok ? "true" : "false", static_cast<long long>(n), static_cast<long long>(obs_size), tol, err_single, err_batch, cmd[0].item<double>(),
       cmd[1].item<double>(), cmd[2].item<double>(), cmd[3].item<double>(), refused ? "true" : "false",
       refusal_json.c_str(), extra["aster_policy.json"].size(), bench, percentile(us, 0.5), percentile(us, 0.99),
       *std::max_element(us.begin(), us.end()), mean, at::get_num_threads());
