@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recipe of the shipped policy Q7hs (results/policy/TRAINING.md, "How it was trained"):
+# The recipe of the shipped policy Q8hs (results/policy/TRAINING.md, "How it was trained"):
 #   S2: PPO from scratch, heading-frame observation, big batch, 2 s stall limit (3.9e7 env-steps);
 #   E3: a closed-loop expert for the inverted gates, trained by gradient through the dynamics
 #       from S2's weights (`aster-jax expert`, 2000 iterations);
@@ -25,10 +25,10 @@
 #   P41e: P40 continued without the entropy bonus (ppo.entropy_coef 0, the recipe's 1e-3);
 #   P42: P41e continued so, with the crash penalty 5x (env.r_bound 50; the seventeenth
 #       session's, shipped then);
-#   Q2h, Q3h, Q4h, Q5h, Q6hs, Q7hs: six more such stages with the quadrotor's height above
-#       the floor as a 38th observation (env.obs_height), Q2h from P42's weights widened with
-#       zero weights on it, Q6hs and Q7hs with the training seed 1; Q7hs is the shipped policy
-#       (the nineteenth and twentieth sessions');
+#   Q2h, Q3h, Q4h, Q5h, Q6hs, Q7hs, Q8hs: seven more such stages with the quadrotor's height
+#       above the floor as a 38th observation (env.obs_height), Q2h from P42's weights widened
+#       with zero weights on it, Q6hs-Q8hs with the training seed 1; Q8hs is the shipped
+#       policy (the nineteenth and twentieth sessions');
 #   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
 #       but the ribbon's last gate lost; results/policy/TRAINING.md);
 #   with --second-round instead of the rounds: E4, P4, an expert trained from P3 (no w_next)
@@ -98,16 +98,16 @@ done
 # P15: P10 toward E8 again, discounting at gamma 0.99
 train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10" --set expert_policy="$out/E8" \
   --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
-# the shipped chain ends with twenty-two stages of plain PPO at gamma 0.99, without the expert;
+# the shipped chain ends with twenty-three stages of plain PPO at gamma 0.99, without the expert;
 # each stage: NAME FROM ENV_STEPS [FIELD=VALUE ...] (more --set options, after the recipe's);
 # P28, P29 with a smaller adaptive-learning-rate KL target (the recipe's is 0.01), P33-P40
 # with the crash penalty tripled (env.r_bound, the paper's 10), P34-P40 also with a progress
 # reward (env.shaping_progress; the sixteenth session's); P41e, P42 without the entropy
 # bonus (ppo.entropy_coef 0, the recipe's 1e-3), P42 with the crash penalty 5x (the
-# seventeenth session's); Q2h-Q7hs as P42 with the height above the floor as a 38th
+# seventeenth session's); Q2h-Q8hs as P42 with the height above the floor as a 38th
 # observation (env.obs_height; Q2h starts from P42's 37-input weights, widened with zero
-# weights on the new input), Q6hs and Q7hs with the training seed 1 (the nineteenth and
-# twentieth sessions'; Q7hs is the shipped policy)
+# weights on the new input), Q6hs-Q8hs with the training seed 1 (the nineteenth and
+# twentieth sessions'; Q8hs is the shipped policy)
 for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600" \
              "P28 P26 39321600 ppo.desired_kl=0.005" "P29 P28 39321600 ppo.desired_kl=0.0025" \
              "P33 P29 39321600 env.r_bound=30" \
@@ -125,7 +125,8 @@ for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 3
              "Q4h Q3h 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true" \
              "Q5h Q4h 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true" \
              "Q6hs Q5h 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true seed=1" \
-             "Q7hs Q6hs 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true seed=1"; do
+             "Q7hs Q6hs 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true seed=1" \
+             "Q8hs Q7hs 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true seed=1"; do
   read -r p from steps sets <<< "$stage"
   keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24 and later keep 5 checkpoints
   more=(); for kv in $sets; do more+=(--set "$kv"); done

@@ -298,13 +298,14 @@ def test_reproduce_paper_table4_quick_writes_markdown_csv_and_figure(untrained_p
 
 
 def test_a_height_observation_policy_flies_as_the_37_value_one_it_was_widened_from(tmp_path):
-    """``env.obs_height``: the shipped policy widened to 38 inputs (zero weights on the height,
+    """``env.obs_height``: P42 (the policy shipped before Q7hs, 37 inputs) widened to 38 inputs (zero weights on the height,
     ``train.widen_observation``), saved with an ``obs_height`` run config, is loaded by
-    ``load_eval_policy`` with that config and flies the ribbon exactly as the shipped one
+    ``load_eval_policy`` with that config and flies the ribbon exactly as P42
     (same waypoints, time, speeds); without the config it is refused as a 38 -> 4 policy."""
     from aster_jax import train
 
-    shipped, cfg37, _ = ev.load_eval_policy(Path(__file__).resolve().parents[1] / "results" / "policy")
+    shipped, cfg37, _ = ev.load_eval_policy(Path(__file__).resolve().parents[1] / "results" / "policy" / "stages" / "P42")
+    assert shipped.network.observation_size == 37 and not cfg37.obs_height
     run = tmp_path / "run"
     train.save_policy(run / "policy", dataclasses.replace(shipped.network, observation_size=38),
                       train.widen_observation(shipped.params, 38))

@@ -17,7 +17,8 @@ from aster_jax import so3, train
 from aster_jax import tracks as tr
 from aster_jax.env import EnvConfig
 
-SHIPPED = "results/policy"
+SHIPPED = "results/policy"  # the shipped policy (38 observations since Q7hs: env.obs_height)
+P42 = "results/policy/stages/P42"  # the shipped policy before it: 37 observations, the paper's
 
 
 def test_gate_cost_by_hand():
@@ -62,17 +63,17 @@ def test_config_errors():
 
 
 def test_train_expert_end_to_end(tmp_path):
-    """Two Adam steps from the shipped policy: the expert folder holds a policy that loads,
+    """Two Adam steps from a 37-observation policy (P42): the expert folder holds a policy that loads,
     the run's config.json and expert.json with a report per eval; the cases of pass_rate
     are the ones train_expert reports."""
     cfg = X.ExpertConfig(iterations=2, batch=4, horizon_steps=30, eval_cases=8, eval_steps=40, after_steps=10,
                          eval_every=1)
-    last = X.train_expert(SHIPPED, tmp_path / "e", cfg, progress=False)
+    last = X.train_expert(P42, tmp_path / "e", cfg, progress=False)
     meta = json.loads((tmp_path / "e" / "expert.json").read_text())
     assert [r["iteration"] for r in meta["reports"]] == [0, 1, 2] and meta["config"]["batch"] == 4
-    assert (tmp_path / "e" / "config.json").read_text() == open("results/policy/config.json").read()
+    assert (tmp_path / "e" / "config.json").read_text() == open(f"{P42}/config.json").read()
     expert = train.load_policy(tmp_path / "e")
-    start = train.load_policy(SHIPPED)
+    start = train.load_policy(P42)
     obs = np.random.default_rng(0).normal(size=(3, 37)).astype(np.float32)
     delta = np.abs(np.asarray(expert(obs)) - np.asarray(start(obs))).max()
     assert 0.0 < delta < 0.1  # two small steps away from the start
@@ -85,8 +86,8 @@ def test_keep_best_saves_the_policy_of_the_best_report(tmp_path):
     the gate cases), so the best is the start itself, not what ``keep="last"`` saves."""
     kw = dict(iterations=3, batch=4, horizon_steps=30, eval_cases=16, eval_steps=120, after_steps=10, eval_every=1,
               learning_rate=1e-2, hover_share=0.5)
-    best = X.train_expert(SHIPPED, tmp_path / "b", X.ExpertConfig(keep="best", **kw), progress=False)
-    last = X.train_expert(SHIPPED, tmp_path / "l", X.ExpertConfig(**kw), progress=False)
+    best = X.train_expert(P42, tmp_path / "b", X.ExpertConfig(keep="best", **kw), progress=False)
+    last = X.train_expert(P42, tmp_path / "l", X.ExpertConfig(**kw), progress=False)
     meta = json.loads((tmp_path / "b" / "expert.json").read_text())
     reports = meta["reports"]
     assert [r["gate_cases"] + r["hover_cases"] for r in reports] == [16] * 4
@@ -97,8 +98,8 @@ def test_keep_best_saves_the_policy_of_the_best_report(tmp_path):
     assert untimed(reports) == untimed(json.loads((tmp_path / "l" / "expert.json").read_text())["reports"])
     obs = np.random.default_rng(1).normal(size=(5, 37)).astype(np.float32)
     act = lambda p: np.asarray(train.load_policy(p)(obs))  # noqa: E731
-    np.testing.assert_array_equal(act(tmp_path / "b"), act(SHIPPED))
-    assert np.abs(act(tmp_path / "l") - act(SHIPPED)).max() > 1e-3
+    np.testing.assert_array_equal(act(tmp_path / "b"), act(P42))
+    assert np.abs(act(tmp_path / "l") - act(P42)).max() > 1e-3
     with pytest.raises(ValueError, match="keep"):
         X.ExpertConfig(keep="first")
 
@@ -113,8 +114,9 @@ def test_cli_refuses_a_missing_policy_in_one_line(tmp_path):
 
 
 def test_sigterm_saves_the_expert_so_far(tmp_path):
-    """``aster-jax expert`` stopped by SIGTERM mid-training exits 130 and leaves a loadable
-    policy and an expert.json that records the interruption."""
+    """``aster-jax expert`` from the shipped policy (38 observations: the run config's
+    ``env.obs_height``), stopped by SIGTERM mid-training, exits 130 and leaves a loadable
+    38-observation policy and an expert.json that records the interruption."""
     import signal
 
     out = tmp_path / "e"
@@ -130,7 +132,7 @@ def test_sigterm_saves_the_expert_so_far(tmp_path):
     assert proc.returncode == 130, err[-2000:]
     meta = json.loads((out / "expert.json").read_text())
     assert meta["reports"][-1]["interrupted"] is True and meta["reports"][-1]["iteration"] >= 1
-    assert train.load_policy(out).network.observation_size == 37
+    assert train.load_policy(out).network.observation_size == train.load_policy(SHIPPED).network.observation_size == 38
 
 
 def test_w_exit_charges_the_first_exit_once_per_step_left():
@@ -143,7 +145,7 @@ def test_w_exit_charges_the_first_exit_once_per_step_left():
     from aster_jax.networks import make_networks
 
     env_cfg = EnvConfig()
-    loaded = train.load_policy(SHIPPED)
+    loaded = train.load_policy(P42)
     nets = make_networks(loaded.network)
     theta = jax.tree_util.tree_map(lambda x: x, loaded.params.policy)
     out_layer = theta["params"]["out"]
@@ -185,7 +187,7 @@ def test_w_next_adds_the_soft_minimum_toward_the_next_gate_after_the_pass():
     from aster_jax.networks import make_networks
 
     env_cfg = EnvConfig()
-    loaded = train.load_policy(SHIPPED)
+    loaded = train.load_policy(P42)
     nets = make_networks(loaded.network)
     cfg = X.ExpertConfig(hover_share=1.0)
     case = X.sample_case(jax.random.PRNGKey(3), env_cfg.dynamics_params(), tr.SamplerParams.from_config(env_cfg), cfg)
