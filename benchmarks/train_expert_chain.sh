@@ -108,6 +108,7 @@ train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10"
 # observation (env.obs_height; Q2h starts from P42's 37-input weights, widened with zero
 # weights on the new input), Q6hs-Q8hs with the training seed 1 (the nineteenth and
 # twentieth sessions'; Q8hs is the shipped policy)
+height="env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true"  # P42's, with the height input
 for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600" \
              "P28 P26 39321600 ppo.desired_kl=0.005" "P29 P28 39321600 ppo.desired_kl=0.0025" \
              "P33 P29 39321600 env.r_bound=30" \
@@ -120,13 +121,13 @@ for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 3
              "P40 P39 39000000 env.r_bound=30 env.shaping_progress=3.0" \
              "P41e P40 39000000 env.r_bound=30 env.shaping_progress=3.0 ppo.entropy_coef=0.0" \
              "P42 P41e 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0" \
-             "Q2h P42 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true" \
-             "Q3h Q2h 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true" \
-             "Q4h Q3h 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true" \
-             "Q5h Q4h 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true" \
-             "Q6hs Q5h 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true seed=1" \
-             "Q7hs Q6hs 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true seed=1" \
-             "Q8hs Q7hs 39000000 env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true seed=1"; do
+             "Q2h P42 39000000 $height" \
+             "Q3h Q2h 39000000 $height" \
+             "Q4h Q3h 39000000 $height" \
+             "Q5h Q4h 39000000 $height" \
+             "Q6hs Q5h 39000000 $height seed=1" \
+             "Q7hs Q6hs 39000000 $height seed=1" \
+             "Q8hs Q7hs 39000000 $height seed=1"; do
   read -r p from steps sets <<< "$stage"
   keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24 and later keep 5 checkpoints
   more=(); for kv in $sets; do more+=(--set "$kv"); done

@@ -18,7 +18,7 @@ from aster_jax import tracks as tr
 from aster_jax.env import EnvConfig
 
 SHIPPED = "results/policy"  # the shipped policy (38 observations since Q7hs: env.obs_height)
-P42 = "results/policy/stages/P42"  # the shipped policy before it: 37 observations, the paper's
+P42 = "results/policy/stages/P42"  # the policy shipped before the height stages: 37 observations, the paper's
 
 
 def test_gate_cost_by_hand():
