@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recipe of the shipped policy Q8hs (results/policy/TRAINING.md, "How it was trained"):
+# The recipe of the shipped policy R1t15 (results/policy/TRAINING.md, "How it was trained"):
 #   S2: PPO from scratch, heading-frame observation, big batch, 2 s stall limit (3.9e7 env-steps);
 #   E3: a closed-loop expert for the inverted gates, trained by gradient through the dynamics
 #       from S2's weights (`aster-jax expert`, 2000 iterations);
@@ -27,8 +27,10 @@
 #       session's, shipped then);
 #   Q2h, Q3h, Q4h, Q5h, Q6hs, Q7hs, Q8hs: seven more such stages with the quadrotor's height
 #       above the floor as a 38th observation (env.obs_height), Q2h from P42's weights widened
-#       with zero weights on it, Q6hs-Q8hs with the training seed 1; Q8hs is the shipped
-#       policy (the nineteenth and twentieth sessions');
+#       with zero weights on it, Q6hs-Q8hs with the training seed 1 (the nineteenth and
+#       twentieth sessions'; Q8hs was shipped then);
+#   Q9hs, R1t15: one more, and one with the training stall limit 1.5 s (env.waypoint_timeout_s,
+#       the recipe's 2 s); R1t15 is the shipped policy (the twenty-first session's);
 #   with --extra-round also E9, P11: a third such round (a trial: more random-track waypoints,
 #       but the ribbon's last gate lost; results/policy/TRAINING.md);
 #   with --second-round instead of the rounds: E4, P4, an expert trained from P3 (no w_next)
@@ -107,7 +109,8 @@ train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10"
 # seventeenth session's); Q2h-Q8hs as P42 with the height above the floor as a 38th
 # observation (env.obs_height; Q2h starts from P42's 37-input weights, widened with zero
 # weights on the new input), Q6hs-Q8hs with the training seed 1 (the nineteenth and
-# twentieth sessions'; Q8hs is the shipped policy)
+# twentieth sessions'); Q9hs one more, and R1t15 with the training stall limit 1.5 s instead
+# of the recipe's 2 s (the twenty-first session's; R1t15 is the shipped policy)
 height="env.r_bound=50 env.shaping_progress=3.0 ppo.entropy_coef=0.0 env.obs_height=true"  # P42's, with the height input
 for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 39321600" \
              "P28 P26 39321600 ppo.desired_kl=0.005" "P29 P28 39321600 ppo.desired_kl=0.0025" \
@@ -127,7 +130,9 @@ for stage in "P23 P15 13107200" "P24 P23 26214400" "P25 P24 39321600" "P26 P25 3
              "Q5h Q4h 39000000 $height" \
              "Q6hs Q5h 39000000 $height seed=1" \
              "Q7hs Q6hs 39000000 $height seed=1" \
-             "Q8hs Q7hs 39000000 $height seed=1"; do
+             "Q8hs Q7hs 39000000 $height seed=1" \
+             "Q9hs Q8hs 39000000 $height seed=1" \
+             "R1t15 Q9hs 39000000 $height seed=1 env.waypoint_timeout_s=1.5"; do
   read -r p from steps sets <<< "$stage"
   keep=(); [[ "$p" != P23 ]] && keep=(--set keep_checkpoints=5)  # P24 and later keep 5 checkpoints
   more=(); for kv in $sets; do more+=(--set "$kv"); done

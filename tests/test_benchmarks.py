@@ -111,13 +111,13 @@ def test_train_expert_chain_skips_finished_stages(tmp_path):
     r = subprocess.run(["bash", str(script), str(out)], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     lines = calls.read_text().splitlines()
-    assert len(lines) == 26, lines
+    assert len(lines) == 28, lines
     assert lines[0].startswith(f"expert {out}/P9 --out {out}/E8 --iterations 2000 --w-next 0.05 --keep best")
     assert lines[1] == f"train --resume {out}/P10"
     assert lines[2].startswith(f"train --out {out}/P15 ") and "ppo.gamma=0.99" in lines[2]
     assert f"init_policy={out}/P10" in lines[2] and f"expert_policy={out}/E8" in lines[2]
     crash, progress, crash5, no_entropy = "env.r_bound=30", "env.shaping_progress=3.0", "env.r_bound=50", "ppo.entropy_coef=0.0"
-    height = "env.obs_height=true"
+    height, stall = "env.obs_height=true", "env.waypoint_timeout_s=1.5"
     for line, (name, start, steps, kl, extra) in zip(lines[3:], (
             ("P23", "P15", 13107200, None, ()), ("P24", "P23", 26214400, None, ()),
             ("P25", "P24", 39321600, None, ()), ("P26", "P25", 39321600, None, ()),
@@ -134,7 +134,9 @@ def test_train_expert_chain_skips_finished_stages(tmp_path):
             ("Q5h", "Q4h", 39000000, None, (crash5, progress, no_entropy, height)),
             ("Q6hs", "Q5h", 39000000, None, (crash5, progress, no_entropy, height, "seed=1")),
             ("Q7hs", "Q6hs", 39000000, None, (crash5, progress, no_entropy, height, "seed=1")),
-            ("Q8hs", "Q7hs", 39000000, None, (crash5, progress, no_entropy, height, "seed=1")))):
+            ("Q8hs", "Q7hs", 39000000, None, (crash5, progress, no_entropy, height, "seed=1")),
+            ("Q9hs", "Q8hs", 39000000, None, (crash5, progress, no_entropy, height, "seed=1")),
+            ("R1t15", "Q9hs", 39000000, None, (crash5, progress, no_entropy, height, "seed=1", stall)))):
         assert line.startswith(f"train --out {out}/{name} ") and "ppo.gamma=0.99" in line
         assert f"init_policy={out}/{start}" in line and "ppo.expert_coef=0.0" in line and "expert_policy" not in line
         assert f"ppo.total_env_steps={steps}" in line
@@ -142,15 +144,16 @@ def test_train_expert_chain_skips_finished_stages(tmp_path):
         # the recipe's 0.01, then (P28, P29) the lower target, which wins as the later --set
         assert kls == ["ppo.desired_kl=0.01"] + ([f"ppo.desired_kl={kl}"] if kl else []), line
         env_sets = [a for a in line.split() if a.startswith(("env.r_bound=", "env.shaping_progress=", "ppo.entropy_coef=",
-                                                             "env.obs_height=", "seed="))]
-        # P33-P42's crash penalty, progress reward, no entropy bonus; Q2h-Q8hs' height observation, Q6hs-Q8hs' seed
-        assert env_sets == list(extra), line
+                                                             "env.obs_height=", "seed=", "env.waypoint_timeout_s="))]
+        # the recipe's 2 s stall limit; P33-P42's crash penalty, progress reward, no entropy bonus;
+        # Q2h-R1t15's height observation, Q6hs-R1t15's seed, R1t15's 1.5 s stall limit (the later --set wins)
+        assert env_sets == ["env.waypoint_timeout_s=2.0"] + list(extra), line
     for done in ("S2: done", "E3: done", "P3: done", "E7: done", "P9: done"):
         assert done in r.stdout
     expert("E9", 2000, 1400, interrupted=True)  # an interrupted expert is trained again
     r = subprocess.run(["bash", str(script), str(out), "--extra-round"], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    again = calls.read_text().splitlines()[26:]
+    again = calls.read_text().splitlines()[28:]
     assert [a.split()[:3] for a in again] == [["expert", f"{out}/P9", "--out"], ["train", "--resume", f"{out}/P10"],
                                               ["expert", f"{out}/P10", "--out"], ["train", "--out", f"{out}/P11"],
                                               ["train", "--out", f"{out}/P15"], ["train", "--out", f"{out}/P23"],
@@ -164,7 +167,8 @@ def test_train_expert_chain_skips_finished_stages(tmp_path):
                                               ["train", "--out", f"{out}/P42"], ["train", "--out", f"{out}/Q2h"],
                                               ["train", "--out", f"{out}/Q3h"], ["train", "--out", f"{out}/Q4h"],
                                               ["train", "--out", f"{out}/Q5h"], ["train", "--out", f"{out}/Q6hs"],
-                                              ["train", "--out", f"{out}/Q7hs"], ["train", "--out", f"{out}/Q8hs"]]
+                                              ["train", "--out", f"{out}/Q7hs"], ["train", "--out", f"{out}/Q8hs"],
+                                              ["train", "--out", f"{out}/Q9hs"], ["train", "--out", f"{out}/R1t15"]]
     assert again[2].startswith(f"expert {out}/P10 --out {out}/E9 --iterations 2000")
     bad = subprocess.run(["bash", str(script), str(out), "--third-round"], env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown option --third-round" in bad.stderr
