@@ -100,7 +100,7 @@ done
 # P15: P10 toward E8 again, discounting at gamma 0.99
 train_stage P15 "${recipe[@]}" --set ppo.gamma=0.99 --set init_policy="$out/P10" --set expert_policy="$out/E8" \
   --set ppo.expert_coef=2.0 --set ppo.total_env_steps=13107200
-# the shipped chain ends with twenty-three stages of plain PPO at gamma 0.99, without the expert;
+# the shipped chain ends with twenty-five stages of plain PPO at gamma 0.99, without the expert;
 # each stage: NAME FROM ENV_STEPS [FIELD=VALUE ...] (more --set options, after the recipe's);
 # P28, P29 with a smaller adaptive-learning-rate KL target (the recipe's is 0.01), P33-P40
 # with the crash penalty tripled (env.r_bound, the paper's 10), P34-P40 also with a progress
