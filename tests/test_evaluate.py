@@ -135,6 +135,10 @@ def test_random_eval_tracks_are_the_papers_whatever_the_run_trained_on():
         np.testing.assert_array_equal(a.rot, b.rot)  # no tilted gates either
     tilted = ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_tilt_share=0.5), run_sampler=True)
     assert not np.allclose(np.stack([t.rot for t in tilted]), np.stack([t.rot for t in paper]))
+    for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_ahead_share=1.0)), paper):
+        np.testing.assert_array_equal(a.pos, b.pos)  # no forced forward legs either
+    ahead = ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_ahead_share=1.0), run_sampler=True)
+    assert not np.allclose(np.stack([t.pos for t in ahead]), np.stack([t.pos for t in paper]))
     # nor does the rest of the protocol: the inverted share, offsets, heights, region, heading
     # noise and the 10 s limit stay EnvConfig's defaults (a run trained on other values)
     other = EnvConfig(p_inverted=0.9, wp_offset_xy=1.0, wp_height=(1.0, 2.0), wp_region_xy=3.0,

@@ -202,6 +202,36 @@ def test_sampler_tilted_waypoints_option():
             EnvConfig(wp_tilt_share=bad)
 
 
+def test_sampler_ahead_option():
+    """Off by default (and without the previous frame); with ahead_share s an offset behind the
+    previous gate's x_T (d . x < 0, half of them) is mirrored across the gate plane with
+    probability s: the share behind falls from 1/2 to (1 - s)/2, the horizontal distance and
+    the height draws are unchanged, and a mirrored offset keeps its component along the plane."""
+    prev = jnp.array([0.0, 0.0, 2.0])  # far from the region's edge: no edge mirroring
+    prev_rot = tr.waypoint_rot(jnp.float32(0.7), False)
+    x = np.array([math.cos(0.7), math.sin(0.7)])
+    keys = jax.random.split(jax.random.PRNGKey(5), 6000)
+    draw = lambda sp, r: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp, r))(keys)  # noqa: E731
+    base_pos, base_rot = map(np.asarray, draw(tr.SamplerParams(), prev_rot))
+    for sp in (tr.SamplerParams(), tr.SamplerParams(ahead_share=1.0)):
+        np.testing.assert_array_equal(np.asarray(draw(sp, None)[0]), base_pos)  # no frame: the paper's draw
+    d0 = base_pos[:, :2]
+    assert abs(np.mean(d0 @ x < 0) - 0.5) < 0.03
+    for share in (1.0, 0.5):
+        pos, _ = map(np.asarray, draw(tr.SamplerParams(ahead_share=share), prev_rot))
+        d = pos[:, :2]
+        assert abs(np.mean(d @ x < 0) - (1 - share) / 2) < 0.03  # 6000 draws: std <= 0.006
+        np.testing.assert_allclose(np.linalg.norm(d, axis=1), np.linalg.norm(d0, axis=1), atol=1e-5)
+        np.testing.assert_allclose(pos[:, 2], base_pos[:, 2])
+        perp = np.array([-x[1], x[0]])
+        np.testing.assert_allclose(d @ perp, d0 @ perp, atol=1e-5)
+        np.testing.assert_allclose(np.abs(d @ x), np.abs(d0 @ x), atol=1e-5)
+    assert tr.SamplerParams.from_config(EnvConfig(wp_ahead_share=0.4)) == tr.SamplerParams(ahead_share=0.4)
+    for bad in (1.5, -0.1):
+        with pytest.raises(ValueError, match="wp_ahead_share"):
+            EnvConfig(wp_ahead_share=bad)
+
+
 def test_random_track_fits_workspace():
     t = tr.random_track(jax.random.PRNGKey(3), 10)
     assert t.n_waypoints == 10

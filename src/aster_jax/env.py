@@ -189,6 +189,14 @@ class EnvConfig:
     and inverted. The rest: inverted with ``p_inverted``, else upright. Meant as a continuum
     of gates between the two kinds, from which the roll into an inverted gate can be learnt
     step by step (``tracks._maybe_tilted``)."""
+    wp_ahead_share: float = 0.0
+    """share of sampled training waypoints forced AHEAD of the waypoint before them (not in the
+    paper; 0: off): an offset that points behind the previous gate's ``x_T`` is mirrored
+    across the gate plane with this probability (``tracks._ahead``), so legs that leave no
+    room to turn before the next gate (the shipped policy's slowest: it overshoots and comes
+    back) are flown more often in training. Applies where the previous waypoint's frame is
+    known: the queue resampled after a traversal, the waypoint after an HDSS seed, after a
+    banked transition, and random evaluation tracks drawn with the run's sampler."""
     p_inverted_after_seed: Optional[float] = None
     """probability that the waypoint after an HDSS-seeded one is inverted, so that entering an
     inverted gate from flight is practised right after the seeded traversal (None: p_inverted;
@@ -380,6 +388,8 @@ def _validate(cfg: EnvConfig) -> None:
         fail("wp_min_separation", "must be a number in [0, wp_offset_xy]")
     if not number(cfg.wp_tilt_share) or not 0.0 <= cfg.wp_tilt_share <= 1.0 - cfg.p_inverted:
         fail("wp_tilt_share", "must be a share in [0, 1 - p_inverted]")
+    if not number(cfg.wp_ahead_share) or not 0.0 <= cfg.wp_ahead_share <= 1.0:
+        fail("wp_ahead_share", "must be a share in [0, 1]")
     if cfg.p_inverted_after_seed is not None and not (number(cfg.p_inverted_after_seed)
                                                        and 0.0 <= cfg.p_inverted_after_seed <= 1.0):
         fail("p_inverted_after_seed", "must be None or a probability in [0, 1]")
@@ -801,11 +811,11 @@ class AsterEnv(brax_base.Env):
             k1, k2, k3, k4 = jax.random.split(k_wp, 4)
             sp = self.sampler
             p1, r1 = tr.sample_first_waypoint(k1, sp)
-            p2, r2 = tr.sample_next_waypoint(k2, p1, self._sampler_after_seed)
+            p2, r2 = tr.sample_next_waypoint(k2, p1, self._sampler_after_seed, r1)
             seed = hdss.composite_seed(k_seed, params, p1, r1, self.cfg.hdss, lo, hi)
             # A hover seed: the queue is drawn relative to the hover position instead.
             h1, hr1 = tr.sample_next_waypoint(k3, seed.state.x_q, sp)
-            h2, hr2 = tr.sample_next_waypoint(k4, h1, sp)
+            h2, hr2 = tr.sample_next_waypoint(k4, h1, sp, hr1)
             use = seed.is_hdss
             wp_pos = jnp.where(use, jnp.stack([p1, p2]), jnp.stack([h1, h2]))
             wp_rot = jnp.where(use, jnp.stack([r1, r2]), jnp.stack([hr1, hr2]))
@@ -849,7 +859,7 @@ class AsterEnv(brax_base.Env):
         the inverted gate current and a waypoint after it drawn with ``key``."""
         sys = jax.tree_util.tree_map(lambda x: x[i, k], bank.states)
         a_prev = jnp.where(k > 0, bank.actions[i, jnp.maximum(k - 1, 0)], dyn.hover_action(self.nominal))  # k = 0: not the plan's first
-        p2, r2 = tr.sample_next_waypoint(key, bank.gate_pos[i], self.sampler)
+        p2, r2 = tr.sample_next_waypoint(key, bank.gate_pos[i], self.sampler, bank.gate_rot[i])
         return sys, a_prev, jnp.stack([bank.gate_pos[i], p2]), jnp.stack([bank.gate_rot[i], r2])
 
     def demonstrations(self, key: jax.Array) -> tuple[np.ndarray, np.ndarray]:
@@ -882,7 +892,7 @@ class AsterEnv(brax_base.Env):
         """Training queue after a traversal: [next, a fresh waypoint after next]."""
         rng, n, wp_pos, wp_rot = operand
         key = jax.random.fold_in(jax.random.fold_in(rng, 0x5EED), n)
-        p, r = tr.sample_next_waypoint(key, wp_pos[1], self.sampler)
+        p, r = tr.sample_next_waypoint(key, wp_pos[1], self.sampler, wp_rot[1])
         return jnp.stack([wp_pos[1], p]), jnp.stack([wp_rot[1], r])
 
 

@@ -104,10 +104,10 @@ def _random_track_arrays(key: jax.Array, n_waypoints: int, sp: tr.SamplerParams)
     p0, r0 = tr.sample_first_waypoint(k_first, sp)
 
     def body(prev, k):
-        p, r = tr.sample_next_waypoint(k, prev, sp)
-        return p, (p, r)
+        p, r = tr.sample_next_waypoint(k, prev[0], sp, prev[1])
+        return (p, r), (p, r)
 
-    _, (ps, rs) = jax.lax.scan(body, p0, jax.random.split(k_rest, max(n_waypoints - 1, 1)))
+    _, (ps, rs) = jax.lax.scan(body, (p0, r0), jax.random.split(k_rest, max(n_waypoints - 1, 1)))
     pos = jnp.concatenate([p0[None], ps], axis=0)[:n_waypoints]
     rot = jnp.concatenate([r0[None], rs], axis=0)[:n_waypoints]
     return pos, rot
@@ -142,7 +142,7 @@ def random_tracks(count: int, n_waypoints: int = 10, config: Optional[EnvConfig]
 
 # Sampler options that are not in the paper (training aids); the paper's random tracks leave them off.
 _TRAINING_ONLY_SAMPLER = {"wp_min_separation": 0.0, "wp_height_inverted_lo": None, "wp_inverted_max_drop": None,
-                          "wp_tilt_share": 0.0}
+                          "wp_tilt_share": 0.0, "wp_ahead_share": 0.0}
 # The rest of the random-track protocol: SPEC §7's offsets and heights, and this project's
 # choices where the paper gives none (inverted share, region, heading noise, the 10 s limit).
 # Fixed at EnvConfig's defaults, so that a run trained on other values is still evaluated on

@@ -55,7 +55,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -109,6 +109,7 @@ class SamplerParams:
     inverted_height_lo: float = struct.field(pytree_node=False, default=0.5)  # m, inverted wps: U(this, hi)
     inverted_max_drop: float = struct.field(pytree_node=False, default=math.inf)  # m, inverted wp >= prev z - this
     tilt_share: float = struct.field(pytree_node=False, default=0.0)  # share of wps rolled by +-U(0, 180) deg
+    ahead_share: float = struct.field(pytree_node=False, default=0.0)  # share of offsets turned ahead of prev x_T
 
     @classmethod
     def from_config(cls, cfg: Any) -> "SamplerParams":
@@ -125,16 +126,21 @@ class SamplerParams:
                                      else cfg.wp_height[0]),
             inverted_max_drop=float(cfg.wp_inverted_max_drop if cfg.wp_inverted_max_drop is not None else math.inf),
             tilt_share=float(cfg.wp_tilt_share),
+            ahead_share=float(cfg.wp_ahead_share),
         )
 
 
-def sample_next_waypoint(key: jax.Array, prev_pos: jax.Array, sp: SamplerParams) -> tuple[jax.Array, jax.Array]:
+def sample_next_waypoint(key: jax.Array, prev_pos: jax.Array, sp: SamplerParams,
+                         prev_rot: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
     """Draw the waypoint after ``prev_pos`` (3,): returns ``(pos (3,), rot (3, 3))``.
 
-    One random draw (a single ``uniform(key, (5,))``), jit- and vmap-safe.
+    One random draw (a single ``uniform(key, (5,))``), jit- and vmap-safe. ``prev_rot``
+    (the previous waypoint's ``R_T^W``) is used by ``ahead_share`` only (``_ahead``).
     """
     u = jax.random.uniform(key, (5,))
     d = sp.offset_xy * (2.0 * u[:2] - 1.0)
+    if sp.ahead_share > 0.0 and prev_rot is not None:  # static: the default program has no such code
+        d = _ahead(key, d, prev_rot, sp)
     if sp.min_separation > 0.0:  # push short offsets out radially to min_separation
         r = jnp.sqrt(jnp.sum(d * d))
         d = jnp.where(r < sp.min_separation, d * (sp.min_separation / jnp.maximum(r, 1e-6)), d)
@@ -149,6 +155,22 @@ def sample_next_waypoint(key: jax.Array, prev_pos: jax.Array, sp: SamplerParams)
     yaw = jnp.arctan2(step[1], step[0]) + sp.heading_noise * (2.0 * u[3] - 1.0)
     rot = _maybe_tilted(key, u[4], waypoint_rot(yaw, inverted), sp)
     return pos, rot
+
+
+def _ahead(key: jax.Array, d: jax.Array, prev_rot: jax.Array, sp: SamplerParams) -> jax.Array:
+    """The sampler's forward legs (``ahead_share`` > 0; not in the paper): with probability
+    ``ahead_share`` a horizontal offset ``d`` that points behind the previous waypoint's
+    ``x_T`` is mirrored across the gate plane (``d - 2 (d . x) x``, x the unit horizontal
+    ``x_T``), so the next waypoint lies ahead of the gate, within 90 deg of where it is
+    flown through, at the same distance (still uniform over the square's forward half).
+    Such legs leave no room to turn before the next gate and most of the shipped policy's
+    slow legs are of this kind (``results/trials/2026-12-18-speed``). Its draw comes from
+    ``fold_in(key, 2)``, so with ``ahead_share = 0`` the sampler's random stream is the paper's."""
+    x = prev_rot[:2, 0]
+    x = x / jnp.maximum(jnp.sqrt(jnp.sum(x * x)), 1e-6)
+    along = jnp.dot(d, x)
+    use = (along < 0.0) & (jax.random.uniform(jax.random.fold_in(key, 2)) < sp.ahead_share)
+    return jnp.where(use, d - 2.0 * along * x, d)
 
 
 def _maybe_tilted(key: jax.Array, u_kind: jax.Array, rot: jax.Array, sp: SamplerParams) -> jax.Array:
@@ -433,10 +455,10 @@ def random_track(key: jax.Array, n_waypoints: int = 10, config: Any = None, name
     p0, r0 = sample_first_waypoint(k_first, sp)
 
     def body(prev, k):
-        p, r = sample_next_waypoint(k, prev, sp)
-        return p, (p, r)
+        p, r = sample_next_waypoint(k, prev[0], sp, prev[1])
+        return (p, r), (p, r)
 
-    _, (ps, rs) = jax.lax.scan(body, p0, jax.random.split(k_rest, max(n_waypoints - 1, 1)))
+    _, (ps, rs) = jax.lax.scan(body, (p0, r0), jax.random.split(k_rest, max(n_waypoints - 1, 1)))
     pos = np.concatenate([np.asarray(p0)[None], np.asarray(ps)], axis=0)[:n_waypoints]
     rot = np.concatenate([np.asarray(r0)[None], np.asarray(rs)], axis=0)[:n_waypoints]
     # Upright approach to an inverted first waypoint is fine; the start hovers behind it.
