@@ -196,7 +196,9 @@ class EnvConfig:
     room to turn before the next gate (the shipped policy's slowest: it overshoots and comes
     back) are flown more often in training. Applies where the previous waypoint's frame is
     known: the queue resampled after a traversal, the waypoint after an HDSS seed, after a
-    banked transition, and random evaluation tracks drawn with the run's sampler."""
+    banked transition, and random evaluation tracks drawn with the run's sampler. Tried
+    at 0.5 for two stages from the shipped policy: worse on every kind of leg
+    (``results/trials/2026-12-18-speed``)."""
     p_inverted_after_seed: Optional[float] = None
     """probability that the waypoint after an HDSS-seeded one is inverted, so that entering an
     inverted gate from flight is practised right after the seeded traversal (None: p_inverted;

@@ -162,9 +162,10 @@ def _ahead(key: jax.Array, d: jax.Array, prev_rot: jax.Array, sp: SamplerParams)
     ``ahead_share`` a horizontal offset ``d`` that points behind the previous waypoint's
     ``x_T`` is mirrored across the gate plane (``d - 2 (d . x) x``, x the unit horizontal
     ``x_T``), so the next waypoint lies ahead of the gate, within 90 deg of where it is
-    flown through, at the same distance (still uniform over the square's forward half).
-    Such legs leave no room to turn before the next gate and most of the shipped policy's
-    slow legs are of this kind (``results/trials/2026-12-18-speed``). Its draw comes from
+    flown through, at the same distance (the mirror image of the square's rear half, which
+    may reach past the square's corners). Such legs leave no room to turn before the next
+    gate, and three quarters of the shipped policy's slow legs are of this kind
+    (``results/trials/2026-12-18-speed``). Its draw comes from
     ``fold_in(key, 2)``, so with ``ahead_share = 0`` the sampler's random stream is the paper's."""
     x = prev_rot[:2, 0]
     x = x / jnp.maximum(jnp.sqrt(jnp.sum(x * x)), 1e-6)
