@@ -212,7 +212,7 @@ def test_sampler_ahead_option():
     x = np.array([math.cos(0.7), math.sin(0.7)])
     keys = jax.random.split(jax.random.PRNGKey(5), 6000)
     draw = lambda sp, r: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp, r))(keys)  # noqa: E731
-    base_pos, base_rot = map(np.asarray, draw(tr.SamplerParams(), prev_rot))
+    base_pos = np.asarray(draw(tr.SamplerParams(), prev_rot)[0])
     for sp in (tr.SamplerParams(), tr.SamplerParams(ahead_share=1.0)):
         np.testing.assert_array_equal(np.asarray(draw(sp, None)[0]), base_pos)  # no frame: the paper's draw
     d0 = base_pos[:, :2]
