@@ -268,6 +268,29 @@ def test_height_observation_appends_the_height_above_the_floor():
         EnvConfig(obs_height="yes")
 
 
+def test_next_rot_observation_appends_the_frame_of_the_gate_after_next():
+    """``obs_next_rot``: the layout test's gates (current x_T = +y_W; next: rot_x(180 deg),
+    an inverted gate facing +x_W) by hand. World frame: 9 more values after the 38,
+    vec(rot_x(pi)) = (1, 0, 0, 0, -1, 0, 0, 0, -1), the 38 unchanged; heading frame (psi =
+    90 deg): H^T rot_x(pi) = rot_z(-90 deg) rot_x(pi), rows (0, -1, 0), (-1, 0, 0), (0, 0, -1).
+    The env reports 47 observations; a non-boolean value is refused."""
+    s = reset_1(jax.random.PRNGKey(2)).pipeline_state
+    gate = so3.rot_z(jnp.float32(math.pi / 2))
+    ps = s.replace(sys=dyn.make_state(P, np.array([1.0, 2.0, 3.0]), v_q=[0.5, -1.0, 2.0]),
+                   wp_pos=jnp.array([[5.0, 2.0, 3.0], [1.0, 6.0, 6.0]]),
+                   wp_rot=jnp.stack([gate, so3.rot_x(jnp.float32(math.pi))]))
+    for frame, want in (("world", [1, 0, 0, 0, -1, 0, 0, 0, -1]), ("heading", [0, -1, 0, -1, 0, 0, 0, 0, -1])):
+        cfg = HOVER_CFG.replace(obs_frame=frame, obs_height=True)
+        base, o = np.asarray(observation(cfg, ps)), np.asarray(observation(cfg.replace(obs_next_rot=True), ps))
+        assert o.shape == (47,)
+        np.testing.assert_array_equal(o[:38], base)
+        np.testing.assert_allclose(o[38:], want, atol=1e-6)
+    assert AsterEnv(HOVER_CFG.replace(obs_next_rot=True)).observation_size == 46
+    assert AsterEnv(HOVER_CFG.replace(obs_height=True, obs_next_rot=True)).observation_size == 47
+    with pytest.raises(ValueError, match="obs_next_rot"):
+        EnvConfig(obs_next_rot=1)
+
+
 def test_expert_mask_is_inverted_gate_or_upside_down_body():
     """``AsterEnv.expert_mask``: True when the current waypoint (not the next) is inverted or
     the body's thrust axis points below the horizontal, in both observation frames, for a

@@ -358,6 +358,42 @@ def test_heading_frame_run_exports_its_observation_layout():
         export.observation_layout("body")
 
 
+def test_next_rot_run_exports_47_inputs(tmp_path, demo):
+    """A run with ``env.obs_height`` and ``env.obs_next_rot`` (47 observations): the demo
+    policy widened to 47 inputs with weight on the new ones exports with R_T2^W last in the
+    layout (indices 38-47, heading frame "H<-T2", unscaled); torch and TorchScript match JAX
+    on the check observations, whose last 9 columns are rotations (orthonormal) and change
+    the actions; the first 38 columns are the 38-value run's."""
+    net47 = NetworkConfig(observation_size=47, normalize_observations=demo[0].normalize_observations)
+    wide = train.widen_observation(demo[1], 47)
+    layers = dict(wide.policy["params"])
+    layers["hidden_0"] = {**layers["hidden_0"], "kernel": layers["hidden_0"]["kernel"].at[38:].set(1.5)}
+    wide = wide.replace(policy={"params": layers})
+    run = tmp_path / "run"
+    train.save_policy(run / "policy", net47, wide)
+    (run / "config.json").write_text(json.dumps(
+        {"task": "aster", "env": {"obs_frame": "heading", "obs_height": True, "obs_next_rot": True}}))
+    result = export.export_policy(run, tmp_path / "out", check_samples=256)
+    side = result.sidecar
+    assert side["network"]["observation_size"] == side["observation"]["size"] == 47
+    last = side["observation"]["layout"][-1]
+    assert (last["name"], last["index"], last["frame"], last["env_scale"]) == ("R_T2^W", [38, 47], "H<-T2", None)
+    assert max(result.max_abs_err.values()) <= TOL
+    obs = export.sample_observations(256, 0, obs_height=True, obs_next_rot=True)
+    np.testing.assert_array_equal(obs[:, :38], export.sample_observations(256, 0, obs_height=True))
+    rot = obs[:, 38:].reshape(-1, 3, 3)
+    np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape), atol=1e-5)
+    scale = export.observation_scale(obs_height=True, obs_next_rot=True)
+    np.testing.assert_array_equal(scale[38:], np.ones(9))
+    act = jax.jit(make_networks(net47).deterministic_action)
+    with torch.no_grad():
+        got = export.load_exported(tmp_path / "out")(torch.from_numpy(obs * scale)).numpy()
+    np.testing.assert_allclose(got, np.asarray(act(wide, obs)), rtol=0, atol=TOL)
+    moved = obs.copy()
+    moved[:, 38:] = -moved[:, 38:]
+    assert np.abs(np.asarray(act(wide, moved)) - np.asarray(act(wide, obs))).max() > 1e-2
+
+
 def _height_run(run: Path, demo):
     """The demo policy widened to 38 inputs (``env.obs_height``) with weight 2 on the height,
     saved as a finished run RUN/policy with an ``obs_height`` config; ``(network, params)``."""

@@ -33,6 +33,7 @@ Observation (37,), in this order (SPEC §5; rotation matrices flattened row-majo
     [24:33] vec(R_T^W)       current waypoint frame
     [33:37] a_prev           the previous (clipped) action, in [-1, 1]
     [37]    (z_q - z_lo) / k_q[2]   only with ``EnvConfig.obs_height`` (not in the paper)
+    [+9]    vec(R_T2^W)      next waypoint frame, last, only with ``EnvConfig.obs_next_rot`` (not in the paper)
 
 Episode semantics (docs/CONTRACTS.md): on the step where an episode ends ``done == 1``,
 ``reward`` is the reward of that final transition, ``info["truncation"] == 1`` (and
@@ -130,6 +131,14 @@ class EnvConfig:
     shipped policy are the payload hitting the floor near gates below 1 m
     (``results/trials/2026-12-18-height``). ``init_policy`` from a 37-value policy starts
     with zero weights on this input (``train.widen_observation``)."""
+    obs_next_rot: bool = False
+    """append the NEXT waypoint's frame R_T2^W (9 values, row-major, in the frame of
+    ``obs_frame`` like R_T^W) to the observation, after the height (not in the paper; False:
+    the paper's observation, which has only the next waypoint's position). A policy that
+    passes a gate does not know whether the one after it is inverted, or which way it faces,
+    until it has passed; most of the shipped policy's go-arounds are into a gate just ahead of
+    the one passed, above all an inverted one (``results/trials/2026-12-18-speed``).
+    ``init_policy`` from a policy without it starts with zero weights on these inputs."""
     sigma_p: float = 3.0
     """1/m, decay of the traversal position reward lambda_1 exp(-sigma_p |dx_q1|) (Table I)."""
     sigma_theta: float = 2.0
@@ -308,8 +317,8 @@ class EnvConfig:
 
     @property
     def observation_size(self) -> int:
-        """37, or 38 with ``obs_height``."""
-        return OBS_SIZE + int(self.obs_height)
+        """37, +1 with ``obs_height``, +9 with ``obs_next_rot``."""
+        return OBS_SIZE + int(self.obs_height) + 9 * int(self.obs_next_rot)
 
     def to_dict(self) -> dict:
         """Plain-Python view (for JSON next to checkpoints)."""
@@ -350,6 +359,8 @@ def _validate(cfg: EnvConfig) -> None:
         fail("obs_frame", f"must be one of {OBS_FRAMES}")
     if not isinstance(cfg.obs_height, (bool, np.bool_)):
         fail("obs_height", "must be true or false")
+    if not isinstance(cfg.obs_next_rot, (bool, np.bool_)):
+        fail("obs_next_rot", "must be true or false")
     if not number(cfg.floor_margin) or cfg.floor_margin <= 0:
         fail("floor_margin", "must be a positive number of metres")
     for name in ("shaping_attitude", "shaping_progress", "shaping_floor"):
@@ -512,8 +523,8 @@ def heading_frame(wp_rot: jax.Array) -> jax.Array:
 
 
 def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
-    """The 37 scaled values of the module docstring (38 with ``cfg.obs_height``), for the
-    state ``s``."""
+    """The 37 scaled values of the module docstring (38 with ``cfg.obs_height``, 9 more with
+    ``cfg.obs_next_rot``), for the state ``s``."""
     sys = s.sys
     R = so3.quat_to_rot(sys.quat)
     rot_T = s.wp_rot[0]
@@ -534,7 +545,8 @@ def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
         frame(sys.v_l) / k_v,
         frame(rot_T).reshape(9),
         s.prev_action,
-    ] + ([(sys.x_q[2:3] - cfg.workspace_lo[2]) / k_q[2]] if cfg.obs_height else []))
+    ] + ([(sys.x_q[2:3] - cfg.workspace_lo[2]) / k_q[2]] if cfg.obs_height else [])
+      + ([frame(s.wp_rot[1]).reshape(9)] if cfg.obs_next_rot else []))
     return jnp.nan_to_num(obs, nan=0.0, posinf=1e3, neginf=-1e3)
 
 

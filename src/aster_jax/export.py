@@ -80,22 +80,27 @@ HEIGHT_ENTRY = ("h_q", 1, "W", "m", "k_z",
                 "k_z = k_q[2])")
 
 
-def observation_layout(obs_frame: str = "world", obs_height: bool = False) -> tuple:
+# The 9 values of a run with ``env.obs_next_rot`` (not in the paper), last.
+NEXT_ROT_ENTRY = ("R_T2^W", 9, "W<-T2", "1", None,
+                  "vec(R_T2^W) of the waypoint after the next (env.obs_next_rot), " + _VEC)
+
+
+def observation_layout(obs_frame: str = "world", obs_height: bool = False, obs_next_rot: bool = False) -> tuple:
     """``OBSERVATION_LAYOUT`` for a run's ``env.obs_frame``: ``"world"`` as is; ``"heading"``
     with the world vectors and R_T^W expressed in the heading frame ``H`` (``env.heading_frame``);
-    with ``obs_height``, ``HEIGHT_ENTRY`` appended (a turn about z_W leaves it unchanged)."""
-    if obs_height:
-        return observation_layout(obs_frame) + (HEIGHT_ENTRY,)
-    if obs_frame == "world":
-        return OBSERVATION_LAYOUT
-    if obs_frame != "heading":
+    with ``obs_height``, ``HEIGHT_ENTRY`` appended (a turn about z_W leaves it unchanged); with
+    ``obs_next_rot``, then ``NEXT_ROT_ENTRY`` (in ``H`` too with the heading frame)."""
+    if obs_frame not in ("world", "heading"):
         raise IncompatibleCheckpointError(f"the run's env.obs_frame {obs_frame!r} is not understood")
+    entries = OBSERVATION_LAYOUT + ((HEIGHT_ENTRY,) if obs_height else ()) + ((NEXT_ROT_ENTRY,) if obs_next_rot else ())
+    if obs_frame == "world":
+        return entries
     out = []
-    for name, size, frame, unit, key, definition in OBSERVATION_LAYOUT:
+    for name, size, frame, unit, key, definition in entries:
         if frame == "W":
             frame, definition = "H", f"H^T ({definition}); {_HEADING}"
-        elif frame == "W<-T":
-            frame, definition = "H<-T", f"H^T R_T^W ({definition}); {_HEADING}"
+        elif frame.startswith("W<-"):
+            frame, definition = "H" + frame[1:], f"H^T {name} ({definition}); {_HEADING}"
         out.append((name, size, frame, unit, key, definition))
     return tuple(out)
 
@@ -182,15 +187,16 @@ def __getattr__(name: str):  # ``export.TorchPolicy`` without importing torch at
 
 
 def observation_scale(input_units: str = "physical", k_q=K_Q, k_v=K_V, k_l=K_L,
-                      obs_height: bool = False) -> np.ndarray:
+                      obs_height: bool = False, obs_next_rot: bool = False) -> np.ndarray:
     """(37,) divisor from the module input to the env's observation: k for each entry
     (1 for rotations and ``a_prev``) with ``physical`` inputs, all ones with ``scaled`` ones;
-    (38,) with ``obs_height`` (``k_z = k_q[2]`` for the height)."""
+    one more with ``obs_height`` (``k_z = k_q[2]`` for the height), 9 ones more with
+    ``obs_next_rot``."""
     if input_units not in ("physical", "scaled"):
         raise ExportError(f"input_units must be 'physical' or 'scaled', got {input_units!r}")
     ks = {"k_q": k_q, "k_v": k_v, "k_l": k_l, "k_z": (k_q[2],)}
     parts = [np.asarray(ks[key], np.float32) if key else np.ones(size, np.float32)
-             for _, size, _, _, key, _ in observation_layout("world", obs_height)]
+             for _, size, _, _, key, _ in observation_layout("world", obs_height, obs_next_rot)]
     scale = np.concatenate(parts)
     return scale if input_units == "physical" else np.ones_like(scale)
 
@@ -384,7 +390,7 @@ def task_constants(run_config: dict | None) -> dict:
     return {"k_q": k_q, "k_z": (k_q[2],), "k_v": vec("k_v", K_V), "k_l": vec("k_l", K_L),
             "T_max": float(params.T_max), "omega_max": [float(v) for v in params.omega_max],
             "rate_hz": 1.0 / float(params.dt), "obs_frame": str(env.get("obs_frame", "world")),
-            "obs_height": bool(env.get("obs_height", False)),
+            "obs_height": bool(env.get("obs_height", False)), "obs_next_rot": bool(env.get("obs_next_rot", False)),
             "from": "the run's config (env.k_q, env.k_v, env.k_l, env.dynamics over DynamicsParams.nominal())"
                     if env else "defaults: paper Table I, DynamicsParams.nominal() (the run recorded no env config)"}
 
@@ -411,12 +417,16 @@ def _small_rotations(rng: np.random.Generator, n: int, max_angle: float) -> np.n
     return np.eye(3) + np.sin(angle) * hat + (1.0 - np.cos(angle)) * hat @ hat
 
 
-def sample_observations(n: int, seed: int = 0, obs_height: bool = False) -> np.ndarray:
+def sample_observations(n: int, seed: int = 0, obs_height: bool = False, obs_next_rot: bool = False) -> np.ndarray:
     """``(n, 37)`` env-scaled observations for parity checks: half uniform random (scaled
     vectors in [-2, 2], random rotations, actions in [-1, 1]), half structured (hover below
     and in front of upright and inverted gates, payload on the cable sphere, saturated actions,
     large values). ``(n, 38)`` with ``obs_height``: the 37 and a height in [0, 8] m / k_z
-    (the same 37 as without it)."""
+    (the same 37 as without it); with ``obs_next_rot``, 9 values more: random rotations (the
+    same values before them as without it)."""
+    if obs_next_rot:
+        rot = _random_rotations(np.random.default_rng([seed, 47]), n).reshape(n, 9).astype(np.float32)
+        return np.concatenate([sample_observations(n, seed, obs_height), rot], axis=1)
     if obs_height:
         h = np.random.default_rng([seed, 38]).uniform(0.0, 8.0, (n, 1)) / K_Q[2]
         return np.concatenate([sample_observations(n, seed), h.astype(np.float32)], axis=1)
@@ -506,9 +516,11 @@ def _versions() -> dict:
 
 def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, files: dict) -> dict:
     net = source.policy.network
-    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"])
+    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"],
+                              consts["obs_next_rot"])
     layout, start = [], 0
-    for name, size, frame, unit, key, definition in observation_layout(consts["obs_frame"], consts["obs_height"]):
+    entries = observation_layout(consts["obs_frame"], consts["obs_height"], consts["obs_next_rot"])
+    for name, size, frame, unit, key, definition in entries:
         k = consts.get(key) if key else None
         layout.append({"name": name, "index": [start, start + size], "size": size, "frame": frame,
                        "unit": unit if input_units == "physical" or k is None else f"{unit} / {key}",
@@ -589,7 +601,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
     source = load_checkpoint(policy_path)
     consts = task_constants(source.run_config)
     net = source.policy.network
-    n_obs = OBSERVATION_SIZE + int(consts["obs_height"])
+    n_obs = OBSERVATION_SIZE + int(consts["obs_height"]) + 9 * int(consts["obs_next_rot"])
     if (net.observation_size, net.action_size) != (n_obs, ACTION_SIZE):
         raise NotAPolicyError(f"{source.path}: a policy for {net.observation_size} observations and "
                               f"{net.action_size} actions, not the ASTER flight policy ({n_obs} -> 4) "
@@ -598,7 +610,8 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
     if out_dir.exists() and not out_dir.is_dir():
         raise ExportError(f"--out {out_dir} is a file")
     out_dir.mkdir(parents=True, exist_ok=True)
-    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"])
+    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"],
+                              consts["obs_next_rot"])
     module = torch_policy(net, source.policy.params, obs_scale=scale, t_max=consts["T_max"],
                           omega_max=consts["omega_max"])
 
@@ -613,7 +626,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
         scripted.save(str(out_dir / files["torchscript"]), _extra_files={"aster_policy.json": json.dumps(sidecar)})
 
     # Parity on check observations, with the files as written (reloaded).
-    env_obs = sample_observations(check_samples, seed, consts["obs_height"])
+    env_obs = sample_observations(check_samples, seed, consts["obs_height"], consts["obs_next_rot"])
     inputs = (env_obs * scale).astype(np.float32)
     jax_actions = np.asarray(source.policy(env_obs), np.float32)
     with torch.no_grad():
