@@ -98,21 +98,6 @@ def eval_env_config(base: Optional[EnvConfig] = None, payload_mass_scale: float 
 
 
 # ============================================================================ tracks
-def _random_track_arrays(key: jax.Array, n_waypoints: int, sp: tr.SamplerParams):
-    """``tracks.random_track``'s draws (same keys, same sampler), for jit/vmap."""
-    k_first, k_rest = jax.random.split(key)
-    p0, r0 = tr.sample_first_waypoint(k_first, sp)
-
-    def body(prev, k):
-        p, r = tr.sample_next_waypoint(k, prev[0], sp, prev[1])
-        return (p, r), (p, r)
-
-    _, (ps, rs) = jax.lax.scan(body, (p0, r0), jax.random.split(k_rest, max(n_waypoints - 1, 1)))
-    pos = jnp.concatenate([p0[None], ps], axis=0)[:n_waypoints]
-    rot = jnp.concatenate([r0[None], rs], axis=0)[:n_waypoints]
-    return pos, rot
-
-
 def random_tracks(count: int, n_waypoints: int = 10, config: Optional[EnvConfig] = None,
                   seed: int = 0) -> list[tr.Track]:
     """``count`` random tracks of ``n_waypoints`` from the training sampler (SPEC §7).
@@ -128,16 +113,9 @@ def random_tracks(count: int, n_waypoints: int = 10, config: Optional[EnvConfig]
     config = config if config is not None else EnvConfig()
     sp = tr.SamplerParams.from_config(config)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(count))
-    pos, rot = jax.jit(jax.vmap(lambda k: _random_track_arrays(k, n_waypoints, sp)))(keys)
+    pos, rot = jax.jit(jax.vmap(lambda k: tr.random_track_arrays(k, n_waypoints, sp)))(keys)
     pos, rot = np.asarray(pos, float), np.asarray(rot, float)
-    lo, hi = np.asarray(config.workspace_lo) + 0.2, np.asarray(config.workspace_hi) - 0.2
-    out = []
-    for i in range(count):
-        t = tr.Track(name=f"random-s{seed}-{i:03d}", pos=pos[i], rot=rot[i],
-                     time_limit_s=float(config.episode_length_s))
-        start, _ = t.resolved_start()
-        out.append(dataclasses.replace(t, start_pos=np.clip(start, lo, hi)))
-    return out
+    return [tr.sampled_track(pos[i], rot[i], config, f"random-s{seed}-{i:03d}") for i in range(count)]
 
 
 # Sampler options that are not in the paper (training aids); the paper's random tracks leave them off.

@@ -444,14 +444,10 @@ def named_track(name: str) -> Track:
     return load_track(TRACK_DIR / f"{key}.json")
 
 
-def random_track(key: jax.Array, n_waypoints: int = 10, config: Any = None, name: str = "random") -> Track:
-    """A track of ``n_waypoints`` from the training sampler (SPEC §7), hover start 1 m
-    behind the first waypoint. ``config``: an ``EnvConfig`` (default: ``EnvConfig()``)."""
-    if config is None:
-        from aster_jax.env import EnvConfig  # local import: env imports this module
-
-        config = EnvConfig()
-    sp = SamplerParams.from_config(config)
+def random_track_arrays(key: jax.Array, n_waypoints: int, sp: SamplerParams) -> tuple[jax.Array, jax.Array]:
+    """``(pos (n, 3), rot (n, 3, 3))`` of ``n_waypoints`` drawn from the training sampler
+    (SPEC §7) with ``key``: the first waypoint, then a scan of ``sample_next_waypoint``;
+    jit/vmap-able (``evaluate.random_tracks`` draws hundreds at once)."""
     k_first, k_rest = jax.random.split(key)
     p0, r0 = sample_first_waypoint(k_first, sp)
 
@@ -460,13 +456,31 @@ def random_track(key: jax.Array, n_waypoints: int = 10, config: Any = None, name
         return (p, r), (p, r)
 
     _, (ps, rs) = jax.lax.scan(body, (p0, r0), jax.random.split(k_rest, max(n_waypoints - 1, 1)))
-    pos = np.concatenate([np.asarray(p0)[None], np.asarray(ps)], axis=0)[:n_waypoints]
-    rot = np.concatenate([np.asarray(r0)[None], np.asarray(rs)], axis=0)[:n_waypoints]
-    # Upright approach to an inverted first waypoint is fine; the start hovers behind it.
-    track = Track(name=name, pos=pos.astype(float), rot=rot.astype(float), time_limit_s=float(config.episode_length_s))
+    pos = jnp.concatenate([p0[None], ps], axis=0)[:n_waypoints]
+    rot = jnp.concatenate([r0[None], rs], axis=0)[:n_waypoints]
+    return pos, rot
+
+
+def sampled_track(pos, rot, config: Any, name: str) -> Track:
+    """A ``Track`` of sampled waypoints ``pos``, ``rot``: time limit ``config.episode_length_s``,
+    hover start 1 m behind the first waypoint (``Track.resolved_start``; an upright approach
+    to an inverted first waypoint is fine), kept 0.2 m inside the workspace."""
+    track = Track(name=name, pos=np.asarray(pos, float), rot=np.asarray(rot, float),
+                  time_limit_s=float(config.episode_length_s))
     start, _ = track.resolved_start()
     lo, hi = np.asarray(config.workspace_lo) + 0.2, np.asarray(config.workspace_hi) - 0.2
     return dataclasses.replace(track, start_pos=np.clip(start, lo, hi))
+
+
+def random_track(key: jax.Array, n_waypoints: int = 10, config: Any = None, name: str = "random") -> Track:
+    """A track of ``n_waypoints`` from the training sampler (SPEC §7), hover start 1 m
+    behind the first waypoint. ``config``: an ``EnvConfig`` (default: ``EnvConfig()``)."""
+    if config is None:
+        from aster_jax.env import EnvConfig  # local import: env imports this module
+
+        config = EnvConfig()
+    pos, rot = random_track_arrays(key, n_waypoints, SamplerParams.from_config(config))
+    return sampled_track(pos, rot, config, name)
 
 
 def stack_tracks(tracks: Sequence[Track]) -> TrackArrays:
