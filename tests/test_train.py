@@ -304,6 +304,32 @@ def test_init_policy_starts_a_new_run_from_saved_weights(tmp_path):
     assert not (tmp_path / "e").exists()  # refused before anything was written
 
 
+def test_init_policy_widens_only_a_prefix_of_the_observation(tmp_path):
+    """``EnvConfig.observation_prefixes``: (37, 38, 47) with the height and the next gate's
+    frame, (37, 46) with the frame alone. A 38-value policy (the height) starts a 47-value run
+    (widened) but is refused for a 46-value one, whose value 37 is R_T2^W's first, not the
+    height; a 37-value one starts both."""
+    from aster_jax.env import EnvConfig
+    from aster_jax.networks import NetworkConfig
+
+    import jax
+
+    both = EnvConfig().replace(obs_height=True, obs_next_rot=True)
+    rot_only = EnvConfig().replace(obs_next_rot=True)
+    assert both.observation_prefixes == (37, 38, 47) and rot_only.observation_prefixes == (37, 46)
+    assert EnvConfig().observation_prefixes == (37,)
+    for n in (37, 38):
+        net = NetworkConfig(observation_size=n, normalize_observations=False)
+        T.save_policy(tmp_path / f"p{n}", net, make_networks(net).init(jax.random.PRNGKey(0)))
+    net = lambda n: NetworkConfig(observation_size=n, normalize_observations=False)  # noqa: E731
+    wide = T._policy_params(str(tmp_path / "p38"), net(47), "init_policy", both.observation_prefixes)
+    assert wide.policy["params"]["hidden_0"]["kernel"].shape[0] == 47
+    with pytest.raises(T.TrainError, match="38 observations, which are not the first values of this run's 46"):
+        T._policy_params(str(tmp_path / "p38"), net(46), "init_policy", rot_only.observation_prefixes)
+    for prefixes, n in ((both.observation_prefixes, 47), (rot_only.observation_prefixes, 46)):
+        assert T._policy_params(str(tmp_path / "p37"), net(n), "init_policy", prefixes).obs_stats.mean.shape == (n,)
+
+
 def test_widen_observation_keeps_the_policy_and_value_whatever_the_new_input():
     """``widen_observation`` (``init_policy`` of a 37-value policy for ``env.obs_height``'s
     38): on 64 random observations, with the 38th value random in [-3, 3], the widened

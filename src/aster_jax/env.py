@@ -320,6 +320,14 @@ class EnvConfig:
         """37, +1 with ``obs_height``, +9 with ``obs_next_rot``."""
         return OBS_SIZE + int(self.obs_height) + 9 * int(self.obs_next_rot)
 
+    @property
+    def observation_prefixes(self) -> tuple:
+        """The sizes at which this observation's blocks end: 37, then 38 with ``obs_height``,
+        then ``observation_size`` with ``obs_next_rot``. A policy for one of them sees the
+        first values of this observation as its own (``train.widen_observation``)."""
+        sizes = [OBS_SIZE] + [OBS_SIZE + 1] * bool(self.obs_height)
+        return tuple(sizes + [self.observation_size] * bool(self.obs_next_rot))
+
     def to_dict(self) -> dict:
         """Plain-Python view (for JSON next to checkpoints)."""
         out = {}

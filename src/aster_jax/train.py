@@ -672,7 +672,8 @@ def train(config: TrainConfig | None = None, out_dir: str | os.PathLike | None =
     trainer = ppo.Trainer(config.ppo, env, mesh=ppo.data_mesh(), demos=_demonstrations(config, env),
                           expert=expert, expert_mask=expert_mask)
     cfg = trainer.config
-    initial = (_policy_params(config.init_policy, cfg.network, "init_policy")
+    prefixes = getattr(getattr(env, "cfg", None), "observation_prefixes", None)
+    initial = (_policy_params(config.init_policy, cfg.network, "init_policy", prefixes)
                if config.init_policy and resume is None else None)  # read before anything is written
     spi, total_it = cfg.steps_per_iteration, cfg.num_iterations
 
@@ -798,9 +799,12 @@ def _demonstrations(config: TrainConfig, env: Env) -> ppo.Demos | None:
     return ppo.Demos(obs=jnp.asarray(obs, jnp.float32), action=jnp.asarray(action, jnp.float32))
 
 
-def _policy_params(path: str, network: NetworkConfig, what: str) -> PolicyParams:
+def _policy_params(path: str, network: NetworkConfig, what: str, prefixes=None) -> PolicyParams:
     """The parameters of the saved policy at ``path`` (``load_policy``), which must have
-    ``network``'s sizes; TrainError otherwise."""
+    ``network``'s sizes; TrainError otherwise. ``init_policy`` may come from a policy for
+    fewer observations (widened, ``widen_observation``) whose size is one of ``prefixes``
+    (``EnvConfig.observation_prefixes``: where the new observation's first values are the
+    old one's; None: any smaller size)."""
     if not Path(path).exists():
         raise TrainError(f"{what}: {path}: no such policy (a run directory, its policy/ folder or a checkpoint)")
     try:
@@ -811,6 +815,10 @@ def _policy_params(path: str, network: NetworkConfig, what: str) -> PolicyParams
     diff = sorted(k for k in mine if k != "init_std" and mine[k] != theirs.get(k))
     if what == "init_policy" and diff == ["observation_size"] and theirs["observation_size"] < mine["observation_size"] \
             and not policy.network.normalize_observations:
+        if prefixes is not None and theirs["observation_size"] not in prefixes:
+            raise TrainError(f"{what}: {path} is a policy for {theirs['observation_size']} observations, which are "
+                             f"not the first values of this run's {mine['observation_size']} (env.obs_height, "
+                             f"env.obs_next_rot; a policy for {' or '.join(map(str, prefixes[:-1])) or '-'} can start it)")
         return widen_observation(policy.params, mine["observation_size"])  # e.g. 37 -> 38 (env.obs_height)
     if diff:
         raise TrainError(f"{what}: {path} has other networks ({', '.join(f'{k}={theirs.get(k)}' for k in diff)}) "
