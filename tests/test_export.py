@@ -385,6 +385,11 @@ def test_next_rot_run_exports_47_inputs(tmp_path, demo):
     np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape), atol=1e-5)
     scale = export.observation_scale(obs_height=True, obs_next_rot=True)
     np.testing.assert_array_equal(scale[38:], np.ones(9))
+    np.testing.assert_array_equal(scale[:38], export.observation_scale(obs_height=True))
+    default = export.torch_policy(net47, wide)  # the physical scaling, from the size alone
+    explicit = export.torch_policy(net47, wide, obs_scale=scale)
+    np.testing.assert_array_equal(default.obs_scale.numpy(), explicit.obs_scale.numpy())
+    assert export.torch_policy(net47, wide, obs_scale=np.ones(47)).obs_scale.numpy()[0] != default.obs_scale.numpy()[0]
     act = jax.jit(make_networks(net47).deterministic_action)
     with torch.no_grad():
         got = export.load_exported(tmp_path / "out")(torch.from_numpy(obs * scale)).numpy()

@@ -205,7 +205,8 @@ def torch_policy(network, params, *, obs_scale=None, t_max: float | None = None,
     """Build a ``TorchPolicy`` from a ``NetworkConfig`` and ``PolicyParams`` (flax).
 
     ``obs_scale (obs_size,)``: module input = ``obs_scale *`` the env's observation (default:
-    ``observation_scale("physical")`` for 37 observations, else ones). ``t_max`` (N) and
+    ``observation_scale("physical", ...)`` for 37, 38, 46 or 47 observations (the height
+    and/or the next gate's frame appended), else ones). ``t_max`` (N) and
     ``omega_max`` (rad/s) for ``command``: default ``DynamicsParams.nominal()``."""
     torch = _import_torch()
     from aster_jax.dynamics import DynamicsParams
@@ -216,10 +217,10 @@ def torch_policy(network, params, *, obs_scale=None, t_max: float | None = None,
     layers = params.policy["params"]
     module = _torch_policy_class()(network.observation_size, network.action_size, network.hidden_sizes,
                                    network.activation)
-    if obs_scale is None:
-        obs_scale = observation_scale() if network.observation_size == OBSERVATION_SIZE else \
-            observation_scale(obs_height=True) if network.observation_size == OBSERVATION_SIZE + 1 else \
-            np.ones(network.observation_size, np.float32)
+    if obs_scale is None:  # the layout is known from the size: 37, +1 (obs_height), +9 (obs_next_rot)
+        extra = network.observation_size - OBSERVATION_SIZE
+        obs_scale = observation_scale(obs_height=extra in (1, 10), obs_next_rot=extra in (9, 10)) \
+            if extra in (0, 1, 9, 10) else np.ones(network.observation_size, np.float32)
     k = np.asarray(obs_scale, np.float32)
     if network.normalize_observations:
         mean = np.asarray(params.obs_stats.mean, np.float32)
