@@ -818,7 +818,7 @@ def _policy_params(path: str, network: NetworkConfig, what: str, prefixes=None) 
         if prefixes is not None and theirs["observation_size"] not in prefixes:
             raise TrainError(f"{what}: {path} is a policy for {theirs['observation_size']} observations, which are "
                              f"not the first values of this run's {mine['observation_size']} (env.obs_height, "
-                             f"env.obs_next_rot; a policy for {' or '.join(map(str, prefixes[:-1])) or '-'} can start it)")
+                             f"env.obs_next_rot; only a policy for {' or '.join(map(str, prefixes))} observations can start it)")
         return widen_observation(policy.params, mine["observation_size"])  # e.g. 37 -> 38 (env.obs_height)
     if diff:
         raise TrainError(f"{what}: {path} has other networks ({', '.join(f'{k}={theirs.get(k)}' for k in diff)}) "
