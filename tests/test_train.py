@@ -318,10 +318,9 @@ def test_init_policy_widens_only_a_prefix_of_the_observation(tmp_path):
     rot_only = EnvConfig().replace(obs_next_rot=True)
     assert both.observation_prefixes == (37, 38, 47) and rot_only.observation_prefixes == (37, 46)
     assert EnvConfig().observation_prefixes == (37,)
-    for n in (37, 38):
-        net = NetworkConfig(observation_size=n, normalize_observations=False)
-        T.save_policy(tmp_path / f"p{n}", net, make_networks(net).init(jax.random.PRNGKey(0)))
     net = lambda n: NetworkConfig(observation_size=n, normalize_observations=False)  # noqa: E731
+    for n in (37, 38):
+        T.save_policy(tmp_path / f"p{n}", net(n), make_networks(net(n)).init(jax.random.PRNGKey(0)))
     wide = T._policy_params(str(tmp_path / "p38"), net(47), "init_policy", both.observation_prefixes)
     assert wide.policy["params"]["hidden_0"]["kernel"].shape[0] == 47
     with pytest.raises(T.TrainError, match="38 observations, which are not the first values of this run's 46"):

@@ -186,6 +186,11 @@ def __getattr__(name: str):  # ``export.TorchPolicy`` without importing torch at
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def _layout_size(obs_height: bool, obs_next_rot: bool) -> int:
+    """The number of values of ``observation_layout(..., obs_height, obs_next_rot)``."""
+    return sum(size for _, size, *_ in observation_layout("world", obs_height, obs_next_rot))
+
+
 def observation_scale(input_units: str = "physical", k_q=K_Q, k_v=K_V, k_l=K_L,
                       obs_height: bool = False, obs_next_rot: bool = False) -> np.ndarray:
     """(37,) divisor from the module input to the env's observation: k for each entry
@@ -217,10 +222,11 @@ def torch_policy(network, params, *, obs_scale=None, t_max: float | None = None,
     layers = params.policy["params"]
     module = _torch_policy_class()(network.observation_size, network.action_size, network.hidden_sizes,
                                    network.activation)
-    if obs_scale is None:  # the layout is known from the size: 37, +1 (obs_height), +9 (obs_next_rot)
-        extra = network.observation_size - OBSERVATION_SIZE
-        obs_scale = observation_scale(obs_height=extra in (1, 10), obs_next_rot=extra in (9, 10)) \
-            if extra in (0, 1, 9, 10) else np.ones(network.observation_size, np.float32)
+    if obs_scale is None:  # the layout is known from the size (37, 38, 46 or 47)
+        flags = [(h, r) for h in (False, True) for r in (False, True)
+                 if _layout_size(h, r) == network.observation_size]
+        obs_scale = observation_scale("physical", K_Q, K_V, K_L, *flags[0]) if flags else \
+            np.ones(network.observation_size, np.float32)
     k = np.asarray(obs_scale, np.float32)
     if network.normalize_observations:
         mean = np.asarray(params.obs_stats.mean, np.float32)
@@ -602,7 +608,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
     source = load_checkpoint(policy_path)
     consts = task_constants(source.run_config)
     net = source.policy.network
-    n_obs = OBSERVATION_SIZE + int(consts["obs_height"]) + 9 * int(consts["obs_next_rot"])
+    n_obs = _layout_size(consts["obs_height"], consts["obs_next_rot"])
     if (net.observation_size, net.action_size) != (n_obs, ACTION_SIZE):
         raise NotAPolicyError(f"{source.path}: a policy for {net.observation_size} observations and "
                               f"{net.action_size} actions, not the ASTER flight policy ({n_obs} -> 4) "
