@@ -166,6 +166,69 @@ def test_sidecar_layout_reproduces_the_env_observation(exported, rollout):
     assert np.abs(np.einsum("nij->nji", R_T).reshape(-1, 9) - env_obs[:, 24:33]).max() > 0.1
 
 
+def _random_rotations(rng, n):
+    q = rng.normal(size=(n, 4))
+    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    return q / np.linalg.norm(q, axis=1, keepdims=True), np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+
+
+@pytest.mark.parametrize("obs_frame", ["world", "heading"])
+@pytest.mark.parametrize("obs_height,obs_next_rot", [(False, False), (True, False), (False, True), (True, True)])
+def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height, obs_next_rot):
+    """For all eight observation variants (world/heading frame, with or without the height and
+    the next gate's frame: 37, 38, 46, 47 values), rebuild ``env.observation`` from random
+    physical states with nothing but the export layout: its names, sizes and order, its frame
+    labels read as written (``H``/``H<-.`` = turned by H^T, H = rot_z(psi) of x_T's horizontal
+    part, computed here in NumPy), row-major rotations and ``observation_scale``'s divisors.
+    The env and the export list the blocks each on their own; this is where they must agree."""
+    from aster_jax.dynamics import SystemState
+    from aster_jax.env import AsterState, EnvConfig, observation
+
+    cfg = EnvConfig(obs_frame=obs_frame, obs_height=obs_height, obs_next_rot=obs_next_rot)
+    n, rng = 64, np.random.default_rng(5)
+    quat, R = _random_rotations(rng, n)
+    _, wp_rot = _random_rotations(rng, 2 * n)
+    wp_rot = wp_rot.reshape(n, 2, 3, 3)
+    x_q = rng.uniform(-3, 3, (n, 3)) + [0, 0, 4.0]
+    x_l, v_q, v_l = x_q + rng.uniform(-0.5, 0.5, (n, 3)), rng.normal(size=(n, 3)) * 3, rng.normal(size=(n, 3)) * 3
+    wp_pos, a_prev = rng.uniform(-4, 4, (n, 2, 3)), rng.uniform(-1, 1, (n, 4))
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    sys = SystemState(x_q=f32(x_q), v_q=f32(v_q), quat=f32(quat), omega=f32(np.zeros((n, 3))),
+                      thrust=f32(np.zeros(n)), x_l=f32(x_l), v_l=f32(v_l), taut=jnp.ones(n, bool),
+                      tension=f32(np.zeros(n)))
+    state = AsterState(sys=sys, params=None, wp_pos=f32(wp_pos), wp_rot=f32(wp_rot), n_traversed=None,
+                       prev_action=f32(a_prev), t=None, t_limit=None, t_wp=None, rng=None, is_hdss=None,
+                       clock=None)
+    env_obs = np.asarray(jax.vmap(lambda s: observation(cfg, s))(state))
+    assert env_obs.shape == (n, cfg.observation_size)
+
+    R_T, R_T2 = wp_rot[:, 0], wp_rot[:, 1]
+    physical = {  # each block in its own frame (world vectors in W)
+        "dx_q1": wp_pos[:, 0] - x_q, "dx_q2": wp_pos[:, 1] - x_q, "v_q": v_q, "v_l": v_l,
+        "R_B^T": np.einsum("nji,njk->nik", R_T, R), "x_l^B": np.einsum("nji,nj->ni", R, x_l - x_q),
+        "R_T^W": R_T, "R_T2^W": R_T2, "a_prev": a_prev, "h_q": (x_q[:, 2] - cfg.workspace_lo[2])[:, None]}
+    psi = np.arctan2(R_T[:, 1, 0], R_T[:, 0, 0])
+    c, s = np.cos(psi), np.sin(psi)
+    H = np.zeros((n, 3, 3))
+    H[:, 0, 0], H[:, 0, 1], H[:, 1, 0], H[:, 1, 1], H[:, 2, 2] = c, -s, s, c, 1.0
+    layout = export.observation_layout(obs_frame, obs_height, obs_next_rot)
+    assert sum(size for _, size, *_ in layout) == cfg.observation_size
+    built, lo = np.zeros((n, cfg.observation_size)), 0
+    for name, size, frame, *_ in layout:
+        value = physical[name]
+        if frame.startswith("H") and size > 1:  # a height (size 1) is the same in W and H
+            value = np.einsum("nji,nj...->ni...", H, value)
+        built[:, lo:lo + size] = value.reshape(n, size)  # C order: row-major
+        lo += size
+    scale = export.observation_scale("physical", obs_height=obs_height, obs_next_rot=obs_next_rot)
+    np.testing.assert_allclose(built / scale, env_obs, rtol=1e-5, atol=2e-5)
+    if obs_frame == "heading":  # the check can fail: the world-frame vectors differ
+        assert np.abs(physical["dx_q1"] / export.K_Q - env_obs[:, :3]).max() > 0.1
+
+
 # ----------------------------------------------------------------------------- files and sidecar
 def test_export_writes_state_dict_torchscript_sidecar_and_check_files(exported, demo):
     run, out = exported
