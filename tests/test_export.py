@@ -167,9 +167,12 @@ def test_sidecar_layout_reproduces_the_env_observation(exported, rollout):
 
 
 def _random_rotations(rng, n):
+    """``(quat (n, 4) as (w, x, y, z), R (n, 3, 3))``: uniform random rotations, R from the
+    quaternion by the textbook formula (NumPy, independent of ``so3``)."""
     q = rng.normal(size=(n, 4))
-    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
-    return q / np.linalg.norm(q, axis=1, keepdims=True), np.stack([
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return q, np.stack([
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
         np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
