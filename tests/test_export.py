@@ -222,7 +222,7 @@ def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height, obs_ne
     built, lo = np.zeros((n, cfg.observation_size)), 0
     for name, size, frame, *_ in layout:
         value = physical[name]
-        if frame.startswith("H") and size > 1:  # a height (size 1) is the same in W and H
+        if frame.startswith("H"):
             value = np.einsum("nji,nj...->ni...", H, value)
         built[:, lo:lo + size] = value.reshape(n, size)  # C order: row-major
         lo += size
@@ -420,6 +420,8 @@ def test_heading_frame_run_exports_its_observation_layout():
     assert [(n, s, k) for n, s, _, _, k, _ in head] == [(n, s, k) for n, s, _, _, k, _ in export.OBSERVATION_LAYOUT]
     assert {n: f for n, _, f, *_ in head} == {"dx_q1": "H", "dx_q2": "H", "v_q": "H", "R_B^T": "T<-B", "x_l^B": "B",
                                                "v_l": "H", "R_T^W": "H<-T", "a_prev": "-"}
+    extra = {n: f for n, _, f, *_ in export.observation_layout("heading", obs_height=True, obs_next_rot=True)[-2:]}
+    assert extra == {"h_q": "W", "R_T2^W": "H<-T2"}  # a height is the same in W and H
     with pytest.raises(export.ExportError, match="obs_frame"):
         export.observation_layout("body")
 

@@ -88,8 +88,9 @@ NEXT_ROT_ENTRY = ("R_T2^W", 9, "W<-T2", "1", None,
 def observation_layout(obs_frame: str = "world", obs_height: bool = False, obs_next_rot: bool = False) -> tuple:
     """``OBSERVATION_LAYOUT`` for a run's ``env.obs_frame``: ``"world"`` as is; ``"heading"``
     with the world vectors and R_T^W expressed in the heading frame ``H`` (``env.heading_frame``);
-    with ``obs_height``, ``HEIGHT_ENTRY`` appended (a turn about z_W leaves it unchanged); with
-    ``obs_next_rot``, then ``NEXT_ROT_ENTRY`` (in ``H`` too with the heading frame)."""
+    with ``obs_height``, ``HEIGHT_ENTRY`` appended (in ``W`` with either frame: a turn about
+    z_W leaves a height unchanged); with ``obs_next_rot``, then ``NEXT_ROT_ENTRY`` (in ``H``
+    too with the heading frame)."""
     if obs_frame not in ("world", "heading"):
         raise IncompatibleCheckpointError(f"the run's env.obs_frame {obs_frame!r} is not understood")
     entries = OBSERVATION_LAYOUT + ((HEIGHT_ENTRY,) if obs_height else ()) + ((NEXT_ROT_ENTRY,) if obs_next_rot else ())
@@ -97,7 +98,7 @@ def observation_layout(obs_frame: str = "world", obs_height: bool = False, obs_n
         return entries
     out = []
     for name, size, frame, unit, key, definition in entries:
-        if frame == "W":
+        if frame == "W" and size > 1:  # a height (size 1) is the same in W and H
             frame, definition = "H", f"H^T ({definition}); {_HEADING}"
         elif frame.startswith("W<-"):
             frame, definition = "H" + frame[1:], f"H^T {name} ({definition}); {_HEADING}"
