@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # lineage.sh TAG FIRST LAST [--set ...]: stages TAG{FIRST..LAST} in /work/exp, stage 1 from scratch (or from $INIT), each later one from the one before, each then evaluated on the 1000 validation tracks
 # (F: `lineage.sh F 1 1 --set seed=0`; G: `... G 1 2 --set seed=0 --set env.waypoint_timeout_s=2.0`; H: `INIT=results/policy/stages/S2 ... H 1 2 --set seed=0`;
-#  X: `INIT=results/policy/stages/S2 ... X 1 1 --set seed=0 --set env.obs_height=false --set expert_policy=results/policy/stages/E3 --set ppo.expert_coef=2.0`)
+#  X: `INIT=results/policy/stages/S2 ... X 1 1 --set seed=0 --set env.obs_height=false --set expert_policy=results/policy/stages/E3 --set ppo.expert_coef=2.0`); Y: as X with `--set seed=1`
 set -u
 tag=$1; first=$2; last=$3; shift 3
 bin=/work/main/.venv/bin/aster-jax
