@@ -177,19 +177,15 @@ def test_w_exit_charges_the_first_exit_once_per_step_left():
     assert loss[2.5] - loss[0.0] == pytest.approx(2.5 * (120 - 1 - t) * penalty, rel=1e-3)
 
 
-def test_w_next_adds_the_soft_minimum_toward_the_next_gate_after_the_pass():
-    """A constant hover command carries a vehicle moving at 2 m/s along x through an upright
-    gate 0.5 m ahead. The loss with ``w_next`` exceeds the one without by w_next x the soft
-    minimum of ``gate_cost`` toward the next waypoint over the steps after the crossing,
-    recomputed from a plain rollout of ``dynamics.step`` (pass step found by the plane
-    crossing x = 0.5 m); without a pass the term is 0."""
+def _coasting(cfg=X.ExpertConfig(hover_share=1.0)):
+    """P42's network with its output fixed at the hover command, and a case whose vehicle
+    starts level at (0, 0, 2) m moving 2 m/s along x: ``(env_cfg, nets, theta, case, a_hover, s0)``."""
     from aster_jax import dynamics as dyn
     from aster_jax.networks import make_networks
 
     env_cfg = EnvConfig()
     loaded = train.load_policy(P42)
     nets = make_networks(loaded.network)
-    cfg = X.ExpertConfig(hover_share=1.0)
     case = X.sample_case(jax.random.PRNGKey(3), env_cfg.dynamics_params(), tr.SamplerParams.from_config(env_cfg), cfg)
     a_hover = dyn.hover_action(case.params)
     theta = jax.tree_util.tree_map(lambda x: x, loaded.params.policy)
@@ -198,7 +194,19 @@ def test_w_next_adds_the_soft_minimum_toward_the_next_gate_after_the_pass():
                               "bias": jnp.asarray(out_layer["bias"]).at[:4].set(jnp.arctanh(a_hover))}
     s0 = dyn.hover_state(case.params, jnp.array([0.0, 0.0, 2.0]))
     v0 = jnp.array([2.0, 0.0, 0.0])
-    s0 = s0.replace(v_q=v0, v_l=v0)
+    return env_cfg, nets, theta, case, a_hover, s0.replace(v_q=v0, v_l=v0)
+
+
+def test_w_next_adds_the_soft_minimum_toward_the_next_gate_after_the_pass():
+    """A constant hover command carries a vehicle moving at 2 m/s along x through an upright
+    gate 0.5 m ahead. The loss with ``w_next`` exceeds the one without by w_next x the soft
+    minimum of ``gate_cost`` toward the next waypoint over the steps after the crossing,
+    recomputed from a plain rollout of ``dynamics.step`` (pass step found by the plane
+    crossing x = 0.5 m); without a pass the term is 0."""
+    from aster_jax import dynamics as dyn
+
+    cfg = X.ExpertConfig(hover_share=1.0)
+    env_cfg, nets, theta, case, a_hover, s0 = _coasting(cfg)
     next_pos, eye = jnp.array([2.5, 0.0, 2.5]), jnp.eye(3)
     n = 60
 
@@ -223,3 +231,39 @@ def test_w_next_adds_the_soft_minimum_toward_the_next_gate_after_the_pass():
     softmin = -float(jax.nn.logsumexp(-jnp.asarray(costs)))
     assert softmin > 1.0 and loss(0.5, 1.5) - loss(0.5, 0.0) == pytest.approx(1.5 * softmin, rel=1e-3)
     assert loss(5.0, 1.5) == loss(5.0, 0.0)  # gate out of reach within 0.6 s: no pass, no term
+
+
+def test_w_time_adds_the_time_inside_the_soft_minimum():
+    """The same coasting flight through an upright gate 0.5 m ahead: the loss with
+    ``w_time`` exceeds the one without by soft-min(c_t + w_time t) - soft-min(c_t), the
+    per-step gate costs c_t and the times t = (step + 1) dt recomputed from a plain rollout of
+    ``dynamics.step``; the extra cost lies between w_time dt and w_time n dt, and a gate
+    passed later (1.0 m ahead) costs more of it than one passed sooner."""
+    from aster_jax import dynamics as dyn
+
+    cfg = X.ExpertConfig(hover_share=1.0)
+    env_cfg, nets, theta, case, a_hover, s0 = _coasting(cfg)
+    eye, n = jnp.eye(3), 60
+
+    def loss(gate_x, w):
+        c = case.replace(problem=case.problem.replace(state=s0, gate_pos=jnp.array([gate_x, 0.0, 2.0]), gate_rot=eye),
+                         next_pos=jnp.array([2.5, 0.0, 2.5]), next_rot=eye)
+        return float(X.case_loss(nets, env_cfg, theta, c, jax.random.PRNGKey(0), 0.0, n,
+                                 dataclasses.replace(cfg, w_time=w))[0])
+
+    step = jax.jit(dyn.step)
+    softmin = lambda c: -float(jax.nn.logsumexp(-jnp.asarray(c)))  # noqa: E731
+    t = env_cfg.dt * np.arange(1, n + 1)
+    extra = {}
+    for gate_x in (0.5, 1.0):
+        s, costs = s0, []
+        for _ in range(n):
+            s = step(case.params, s, a_hover)
+            costs.append(float(X.gate_cost(s.x_q, s.v_q, so3.quat_to_rot(s.quat), jnp.array([gate_x, 0.0, 2.0]), eye,
+                                           cfg.w_vz)))
+        costs = np.asarray(costs)
+        want = softmin(costs + 3.0 * t) - softmin(costs)
+        assert 3.0 * env_cfg.dt < want < 3.0 * n * env_cfg.dt
+        extra[gate_x] = loss(gate_x, 3.0) - loss(gate_x, 0.0)
+        assert extra[gate_x] == pytest.approx(want, rel=1e-3, abs=1e-4)
+    assert extra[1.0] > extra[0.5] + 0.5  # the farther gate is reached ~0.25 s later: ~0.75 more

@@ -23,6 +23,9 @@ back-propagation through time (an analytic policy gradient, as brax's ``apg`` ag
   adds ``w_next`` times the soft minimum of ``gate_cost`` toward the waypoint after the gate
   over the steps after the pass (up to the first exit; nothing when the gate is not
   passed): flying on toward the next gate, not only surviving the pass (0: off, as E3);
+  ``w_time > 0`` adds ``w_time`` times the time since the start (s, at the end of the step)
+  to each step's ``gate_cost`` inside the soft minimum: of two equally good passes the
+  earlier is cheaper, so the expert learns to reach the gate sooner (0: off, as E3);
 * Adam on the MLP weights (global-norm clipping), a fresh batch of cases per step.
 
 ``pass_rate`` applies the environment's own traversal test (``env.traversal``: plane
@@ -82,6 +85,7 @@ class ExpertConfig:
     w_smooth: float = 0.1  # squared action change
     w_exit: float = 0.0  # the floor and above penalties of the first step out of the workspace, counted again for each step left
     w_next: float = 0.0  # weight of the soft minimum of gate_cost toward the NEXT waypoint over the steps after the pass (0: off)
+    w_time: float = 0.0  # 1/s, added to gate_cost times the time since the case's start: an earlier pass is cheaper (0: off)
     eval_cases: int = 512  # held-out cases of pass_rate (fixed key)
     eval_steps: int = 200  # control steps flown per case in pass_rate
     after_steps: int = 60  # steps both bodies must stay in the workspace after the pass
@@ -177,6 +181,8 @@ def case_loss(nets, env_cfg: E.EnvConfig, theta, case: Case, key: jax.Array, noi
                                                                               jax.random.split(key, n_steps))
     alive = jax.lax.stop_gradient((jnp.cumsum(out) - out) == 0)  # up to and including the first exit
     cost = jnp.where(alive, jnp.nan_to_num(cost, nan=1e3, posinf=1e3), 1e3)
+    if cfg.w_time:  # s since the start at the end of each step
+        cost = cost + cfg.w_time * env_cfg.dt * jnp.arange(1, n_steps + 1, dtype=cost.dtype)
     loss = (-jax.nn.logsumexp(-cost) + jnp.sum(alive * (cfg.w_floor * floor + cfg.w_above * above
                                                          + cfg.w_smooth * smooth)))
     if cfg.w_exit:  # the first exit step's penalties, once more per step left
