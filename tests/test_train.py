@@ -295,8 +295,13 @@ def test_init_policy_starts_a_new_run_from_saved_weights(tmp_path):
     obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
     np.testing.assert_array_equal(T.load_policy(tmp_path / "c" / "checkpoints" / "0")(obs), saved(obs))
     assert not np.allclose(T.load_policy(tmp_path / "b" / "checkpoints" / "0")(obs), saved(obs))
-    with pytest.raises(T.TrainError, match="init_policy: .* other networks .*hidden_sizes"):
-        T.train(T.preset("point_mass"), tmp_path / "d", overrides=SMALL + ["hidden_sizes=16,16", f"init_policy={tmp_path / 'a'}"],
+    for hidden in ("16,16", "32,32,32"):  # narrower, deeper: refused (wider: widen_hidden)
+        with pytest.raises(T.TrainError, match=r"init_policy: .* has hidden layers \[32, 32\], which cannot start"):
+            T.train(T.preset("point_mass"), tmp_path / "d", overrides=SMALL + [f"hidden_sizes={hidden}",
+                                                                                f"init_policy={tmp_path / 'a'}"],
+                    progress=False, tensorboard=False, cache_dir=CACHE, max_calls=0)
+    with pytest.raises(T.TrainError, match="init_policy: .* other networks .*activation"):
+        T.train(T.preset("point_mass"), tmp_path / "d", overrides=SMALL + ["activation=elu", f"init_policy={tmp_path / 'a'}"],
                 progress=False, tensorboard=False, cache_dir=CACHE, max_calls=0)
     with pytest.raises(T.TrainError, match="init_policy: .*nothing: no such policy"):
         T.train(T.preset("point_mass"), tmp_path / "e", overrides=SMALL + [f"init_policy={tmp_path / 'nothing'}"],
@@ -354,6 +359,40 @@ def test_widen_observation_keeps_the_policy_and_value_whatever_the_new_input():
     assert wide.obs_stats.mean.shape == (38,) and float(wide.obs_stats.std[37]) == 1.0
     with pytest.raises(T.TrainError, match="37 observations cannot start one for 36"):
         T.widen_observation(params, 36)
+
+
+def test_widen_hidden_keeps_the_policy_and_value_and_trains_the_new_units(tmp_path):
+    """``widen_hidden`` (``init_policy`` of a 128x128 policy for a wider run): on 64 random
+    observations the (160, 192) networks give the old ones' actions and values (float
+    rounding only: the new units add exact zeros); the new units read the inputs (they vary
+    across observations) and the loss gradient reaches the output weights of the new
+    last-layer units (training moves them); ``_policy_params`` widens a saved 37-value
+    128x128 policy for a 38-value (256, 256) run in one go."""
+    from aster_jax.networks import NetworkConfig
+
+    import jax
+    import jax.numpy as jnp
+
+    old_net = make_networks(NetworkConfig(observation_size=37))
+    new_net = make_networks(NetworkConfig(observation_size=37, hidden_sizes=(160, 192)))
+    params = old_net.init(jax.random.PRNGKey(0))
+    wide = T.widen_hidden(params, (160, 192), jax.random.PRNGKey(1))
+    shapes = {k: v["kernel"].shape for k, v in wide.policy["params"].items()}
+    assert shapes == {"hidden_0": (37, 160), "hidden_1": (160, 192), "out": (192, 8)}
+    obs = np.random.default_rng(1).normal(size=(64, 37)).astype(np.float32)
+    np.testing.assert_allclose(new_net.dist_params(wide, obs), old_net.dist_params(params, obs), atol=1e-6)
+    np.testing.assert_allclose(new_net.value(wide, obs), old_net.value(params, obs), atol=1e-5)
+    p = wide.policy["params"]
+    h0 = np.tanh(obs @ np.asarray(p["hidden_0"]["kernel"]) + np.asarray(p["hidden_0"]["bias"]))
+    h1 = np.tanh(h0 @ np.asarray(p["hidden_1"]["kernel"]) + np.asarray(p["hidden_1"]["bias"]))
+    assert h0[:, 128:].std(axis=0).min() > 0.05 and h1[:, 128:].std(axis=0).min() > 0.05
+    grad = jax.grad(lambda th: jnp.sum(new_net.policy_module.apply(th, obs) ** 2))(wide.policy)
+    assert np.abs(np.asarray(grad["params"]["out"]["kernel"][128:])).max() > 1e-3
+    T.save_policy(tmp_path / "p37", NetworkConfig(observation_size=37), params)
+    net = NetworkConfig(observation_size=38, hidden_sizes=(256, 256))
+    both = T._policy_params(str(tmp_path / "p37"), net, "init_policy", (37, 38))
+    obs38 = np.concatenate([obs, np.ones((64, 1), np.float32)], axis=1)
+    np.testing.assert_allclose(make_networks(net).dist_params(both, obs38), old_net.dist_params(params, obs), atol=1e-6)
 
 
 def test_expert_coef_needs_an_expert_policy_and_a_mask(tmp_path):

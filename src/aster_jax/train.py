@@ -801,7 +801,8 @@ def _demonstrations(config: TrainConfig, env: Env) -> ppo.Demos | None:
 
 def _policy_params(path: str, network: NetworkConfig, what: str, prefixes=None) -> PolicyParams:
     """The parameters of the saved policy at ``path`` (``load_policy``), which must have
-    ``network``'s sizes; TrainError otherwise. ``init_policy`` may come from a policy for
+    ``network``'s sizes; TrainError otherwise. ``init_policy`` may come from a policy with
+    narrower hidden layers, as many (widened, ``widen_hidden``), and from one for
     fewer observations (widened, ``widen_observation``) whose size is one of ``prefixes``
     (``EnvConfig.observation_prefixes``: where the new observation's first values are the
     old one's; None: any smaller size)."""
@@ -811,6 +812,13 @@ def _policy_params(path: str, network: NetworkConfig, what: str, prefixes=None) 
         policy = load_policy(path)
     except TrainError as e:
         raise TrainError(f"{what}: {e}") from None
+    old, new = tuple(policy.network.hidden_sizes), tuple(network.hidden_sizes)
+    if what == "init_policy" and old != new:  # wider hidden layers: widened (widen_hidden)
+        if len(old) != len(new) or any(n < o for o, n in zip(old, new)):
+            raise TrainError(f"{what}: {path} has hidden layers {list(old)}, which cannot start this run's {list(new)} "
+                             f"(only as many layers, each as wide or wider)")
+        policy = dataclasses.replace(policy, network=dataclasses.replace(policy.network, hidden_sizes=new),
+                                     params=widen_hidden(policy.params, new, jax.random.PRNGKey(0)))
     mine, theirs = dataclasses.asdict(network), dataclasses.asdict(policy.network)
     diff = sorted(k for k in mine if k != "init_std" and mine[k] != theirs.get(k))
     if what == "init_policy" and diff == ["observation_size"] and theirs["observation_size"] < mine["observation_size"] \
@@ -824,6 +832,33 @@ def _policy_params(path: str, network: NetworkConfig, what: str, prefixes=None) 
         raise TrainError(f"{what}: {path} has other networks ({', '.join(f'{k}={theirs.get(k)}' for k in diff)}) "
                          f"than this run ({', '.join(f'{k}={mine[k]}' for k in diff)})")
     return policy.params
+
+
+def widen_hidden(params: PolicyParams, hidden_sizes, key: jax.Array) -> PolicyParams:
+    """``params`` of policy and value MLPs with hidden layers as wide as ``hidden_sizes`` or
+    narrower (as many layers), as MLPs of ``hidden_sizes`` that compute the same: each new
+    unit gets random incoming weights (normal, std ``1/sqrt(fan_in)`` over the layer's old
+    inputs; zero bias) and zero weights into every OLD unit of the next layer and into the
+    output, so the old units and the outputs are unchanged whatever the new units hold, and
+    training moves the new weights from the first step (not in the paper; ``init_policy``
+    from a narrower policy of the same depth)."""
+    def widen(module, key):
+        p = dict(module["params"])
+        names = [f"hidden_{i}" for i in range(len(hidden_sizes))] + ["out"]
+        rows = jnp.asarray(p[names[0]]["kernel"]).shape[0]  # the observation: not widened here
+        for name, key in zip(names, jax.random.split(key, len(names))):
+            kernel, bias = jnp.asarray(p[name]["kernel"]), jnp.asarray(p[name]["bias"])
+            n_in, n_out = kernel.shape
+            cols = hidden_sizes[names.index(name)] if name != "out" else n_out
+            fresh = jax.random.normal(key, (n_in, cols - n_out), kernel.dtype) / jnp.sqrt(float(n_in))
+            kernel = jnp.concatenate([kernel, fresh], axis=1)  # new units read the old inputs
+            kernel = jnp.concatenate([kernel, jnp.zeros((rows - n_in, cols), kernel.dtype)], axis=0)  # zero from new inputs
+            p[name] = {**p[name], "kernel": kernel, "bias": jnp.concatenate([bias, jnp.zeros(cols - n_out, bias.dtype)])}
+            rows = cols
+        return {**module, "params": p}
+
+    k_policy, k_value = jax.random.split(key)
+    return params.replace(policy=widen(params.policy, k_policy), value=widen(params.value, k_value))
 
 
 def widen_observation(params: PolicyParams, size: int) -> PolicyParams:
