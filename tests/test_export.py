@@ -150,9 +150,8 @@ def test_sidecar_layout_reproduces_the_env_observation(exported, rollout):
     quat = np.asarray(ps.sys.quat)
     R = np.asarray(jax.vmap(so3.quat_to_rot)(jnp.asarray(quat)))
     x_q, v_q, x_l, v_l = (np.asarray(getattr(ps.sys, f)) for f in ("x_q", "v_q", "x_l", "v_l"))
-    R_T = np.asarray(ps.wp_rot[:, 0])
     physical = _physical_blocks(R, x_q, v_q, x_l, v_l, np.asarray(ps.wp_pos), np.asarray(ps.wp_rot),
-                                np.asarray(ps.prev_action), z_lo=0.0)
+                                np.asarray(ps.prev_action))  # the paper's 37 values: no height
     built = np.zeros((x_q.shape[0], 37))
     for block in side["observation"]["layout"]:
         lo, hi = block["index"]
@@ -160,19 +159,22 @@ def test_sidecar_layout_reproduces_the_env_observation(exported, rollout):
     env_obs = np.asarray(last.obs)
     np.testing.assert_allclose(built / side["observation"]["env_to_input"], env_obs, rtol=1e-5, atol=1e-5)
     # Column-major would not match: the rotation blocks are not symmetric.
-    assert np.abs(np.einsum("nij->nji", R_T).reshape(-1, 9) - env_obs[:, 24:33]).max() > 0.1
+    assert np.abs(np.einsum("nij->nji", physical["R_T^W"]).reshape(-1, 9) - env_obs[:, 24:33]).max() > 0.1
 
 
-def _physical_blocks(R, x_q, v_q, x_l, v_l, wp_pos, wp_rot, a_prev, z_lo):
+def _physical_blocks(R, x_q, v_q, x_l, v_l, wp_pos, wp_rot, a_prev, z_lo=None):
     """Every observation block by its export name, unscaled, each in its own frame (world
     vectors in W; rotations as (n, 3, 3) matrices): R (n, 3, 3) body to world, wp_pos (n, 2, 3)
-    and wp_rot (n, 2, 3, 3) the next two gates, z_lo the workspace floor (m). Written from the
-    paper's definitions, not from ``env.observation``."""
+    and wp_rot (n, 2, 3, 3) the next two gates, z_lo the workspace floor (m; None: no height
+    block). Written from the paper's definitions, not from ``env.observation``."""
     R_T = wp_rot[:, 0]
-    return {
+    blocks = {
         "dx_q1": wp_pos[:, 0] - x_q, "dx_q2": wp_pos[:, 1] - x_q, "v_q": v_q, "v_l": v_l,
         "R_B^T": np.einsum("nji,njk->nik", R_T, R), "x_l^B": np.einsum("nji,nj->ni", R, x_l - x_q),
-        "R_T^W": R_T, "R_T2^W": wp_rot[:, 1], "a_prev": a_prev, "h_q": (x_q[:, 2] - z_lo)[:, None]}
+        "R_T^W": R_T, "R_T2^W": wp_rot[:, 1], "a_prev": a_prev}
+    if z_lo is not None:
+        blocks["h_q"] = (x_q[:, 2] - z_lo)[:, None]
+    return blocks
 
 
 def _random_rotations(rng, n):
@@ -217,8 +219,8 @@ def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height, obs_ne
     env_obs = np.asarray(jax.vmap(lambda s: observation(cfg, s))(state))
     assert env_obs.shape == (n, cfg.observation_size)
 
-    R_T = wp_rot[:, 0]
     physical = _physical_blocks(R, x_q, v_q, x_l, v_l, wp_pos, wp_rot, a_prev, z_lo=cfg.workspace_lo[2])
+    R_T = physical["R_T^W"]
     psi = np.arctan2(R_T[:, 1, 0], R_T[:, 0, 0])
     c, s = np.cos(psi), np.sin(psi)
     H = np.zeros((n, 3, 3))
