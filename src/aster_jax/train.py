@@ -846,11 +846,11 @@ def widen_hidden(params: PolicyParams, hidden_sizes, key: jax.Array) -> PolicyPa
         p = dict(module["params"])
         names = [f"hidden_{i}" for i in range(len(hidden_sizes))] + ["out"]
         rows = jnp.asarray(p[names[0]]["kernel"]).shape[0]  # the observation: not widened here
-        for name, key in zip(names, jax.random.split(key, len(names))):
+        for i, (name, k) in enumerate(zip(names, jax.random.split(key, len(names)))):
             kernel, bias = jnp.asarray(p[name]["kernel"]), jnp.asarray(p[name]["bias"])
             n_in, n_out = kernel.shape
-            cols = hidden_sizes[names.index(name)] if name != "out" else n_out
-            fresh = jax.random.normal(key, (n_in, cols - n_out), kernel.dtype) / jnp.sqrt(float(n_in))
+            cols = n_out if name == "out" else hidden_sizes[i]
+            fresh = jax.random.normal(k, (n_in, cols - n_out), kernel.dtype) / jnp.sqrt(float(n_in))
             kernel = jnp.concatenate([kernel, fresh], axis=1)  # new units read the old inputs
             kernel = jnp.concatenate([kernel, jnp.zeros((rows - n_in, cols), kernel.dtype)], axis=0)  # zero from new inputs
             p[name] = {**p[name], "kernel": kernel, "bias": jnp.concatenate([bias, jnp.zeros(cols - n_out, bias.dtype)])}
