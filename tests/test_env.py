@@ -346,6 +346,29 @@ def test_waypoint_timeout_ends_a_stalled_episode_as_a_failure():
         EnvConfig(waypoint_timeout_s=0.0)
 
 
+def test_miss_penalty_ends_an_episode_at_a_forward_crossing_that_is_not_a_traversal():
+    """``miss_penalty = 7``: one step through the gate plane (the traversal tests' crossing)
+    0.8 m from the centre (outside L = 0.75 m) or rolled 30 deg (over eps_theta) ends the
+    episode, terminated, with reward/crash = -7 and ``missed`` = 1; at 1.6 m (outside
+    miss_radius = 1.5 m), backwards, or as a traversal it does not; without the option (the
+    default) the same misses go on unpunished."""
+    env = AsterEnv(HOVER_CFG.replace(miss_penalty=7.0))
+    step, reset = jax.jit(env.step), jax.jit(env.reset)
+    for kwargs, missed in (({"offset_y": 0.8}, True), ({"roll_deg": 30.0}, True), ({"offset_y": 1.6}, False),
+                           ({"backwards": True, "offset_y": 0.8}, False), ({}, False), ({"offset_y": 0.7}, False)):
+        out, _ = crossing(step=step, reset=reset, **kwargs)
+        m = {k: float(v) for k, v in out.metrics.items()}
+        assert m["missed"] == float(missed) and float(out.done) == float(missed), kwargs
+        assert m["terminated"] == float(missed) and m["crash"] == 0.0, kwargs
+        assert m["reward/crash"] == (-7.0 if missed else 0.0), kwargs
+        assert m["traversals"] == float(not missed and kwargs in ({}, {"offset_y": 0.7})), kwargs
+        base, _ = crossing(**kwargs)
+        assert float(base.metrics["missed"]) == 0.0 and float(base.done) == 0.0, kwargs
+    for field, value in (("miss_penalty", -1.0), ("miss_radius", 0.5)):
+        with pytest.raises(ValueError, match=field):
+            HOVER_CFG.replace(**{field: value})
+
+
 def test_truncation_reports_final_obs_and_fresh_start():
     env = AsterEnv(HOVER_CFG.replace(episode_length_s=0.05))  # 5 steps
     step = jax.jit(env.step)

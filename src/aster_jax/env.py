@@ -174,6 +174,16 @@ class EnvConfig:
     logged as ``stalled``. Without it a policy that cannot yet pass a gate learns to hover
     in front of it (0 reward until the time limit) rather than attempt it (-r_bound when it
     fails). Evaluation tracks never use it."""
+    miss_penalty: Optional[float] = None
+    """opt-in miss termination of TRAINING episodes (not in the paper; None: off): a step
+    that crosses the current gate's plane forwards (as a traversal does) within
+    ``miss_radius`` of its centre but fails the traversal test (too far out or at the wrong
+    attitude) ends the episode as a failure with ``-miss_penalty``, logged as ``missed``.
+    Without it a missed gate costs only the time of the go-around. Evaluation tracks never
+    use it."""
+    miss_radius: float = 1.5
+    """m, how close to the gate's centre a forward plane crossing counts as a miss (with
+    ``miss_penalty``; larger than L, so that a crossing far outside the gate is not one)."""
     wp_offset_xy: float = 2.0
     """m, next waypoint offset U([-w, w]^2) horizontally from the previous one (SPEC §7)."""
     wp_height: tuple = (0.5, 3.0)
@@ -363,6 +373,10 @@ def _validate(cfg: EnvConfig) -> None:
             fail(name, "must be a finite number >= 0")
     if cfg.waypoint_timeout_s is not None and (not number(cfg.waypoint_timeout_s) or cfg.waypoint_timeout_s <= 0):
         fail("waypoint_timeout_s", "must be None or a positive number of seconds")
+    if cfg.miss_penalty is not None and (not number(cfg.miss_penalty) or cfg.miss_penalty < 0):
+        fail("miss_penalty", "must be None or a finite number >= 0")
+    if not number(cfg.miss_radius) or cfg.miss_radius <= cfg.L:
+        fail("miss_radius", f"must be a number of metres > L ({cfg.L})")
     if cfg.obs_frame not in OBS_FRAMES:
         fail("obs_frame", f"must be one of {OBS_FRAMES}")
     if not isinstance(cfg.obs_height, (bool, np.bool_)):
@@ -498,6 +512,15 @@ def traversal(cfg: EnvConfig, x_prev, x_new, rot_B_new, wp_pos, wp_rot, eps_deg=
     eps = math.radians(cfg.eps_theta) if eps_deg is None else jnp.deg2rad(eps_deg)
     ok = (before <= 0.0) & (after > 0.0) & (dist < cfg.L) & (theta < eps)
     return ok, dist, theta
+
+
+def missed_crossing(cfg: EnvConfig, x_prev, x_new, wp_pos, wp_rot, traversed) -> jax.Array:
+    """A forward crossing of the gate plane (as in ``traversal``) within ``miss_radius`` of
+    the gate's centre after the step that is not a traversal (bool)."""
+    x_t = wp_rot[:, 0]
+    crossed = (jnp.dot(x_prev - wp_pos, x_t) <= 0.0) & (jnp.dot(x_new - wp_pos, x_t) > 0.0)
+    near = jnp.sqrt(jnp.sum((x_new - wp_pos) ** 2)) < cfg.miss_radius
+    return crossed & near & ~traversed
 
 
 def reward_target(cfg: EnvConfig, traversed, dist, theta_err) -> jax.Array:
@@ -707,10 +730,15 @@ class AsterEnv(brax_base.Env):
             stalled = ~trav & (s.t + 1 - s.t_wp >= int(round(cfg.waypoint_timeout_s / self.dt))) & ~crashed
         else:
             stalled = jnp.zeros((), bool)
+        if cfg.miss_penalty is not None and not self.track_mode:  # static: off by default
+            missed = missed_crossing(cfg, s.sys.x_q, sys1.x_q, s.wp_pos[0], s.wp_rot[0], trav) & ~crashed & ~stalled
+        else:
+            missed = jnp.zeros((), bool)
         terms = {
             "reward/target": reward_target(cfg, trav, dist, theta),
             "reward/safe": reward_safe(cfg, z_lB),
-            "reward/crash": reward_crash(cfg, crashed | stalled),
+            "reward/crash": reward_crash(cfg, crashed | stalled)
+            - (cfg.miss_penalty or 0.0) * missed.astype(jnp.float32),
             "reward/smooth": reward_smooth(cfg, a, s.prev_action),
         }
         reward = terms["reward/target"] + terms["reward/safe"] + terms["reward/crash"] + terms["reward/smooth"]
@@ -729,7 +757,7 @@ class AsterEnv(brax_base.Env):
 
         # Episode end.
         t1 = s.t + 1
-        terminated = crashed | completed | stalled
+        terminated = crashed | completed | stalled | missed
         truncated = (t1 >= s.t_limit) & ~terminated
         done = terminated | truncated
         shaping = jnp.zeros((), jnp.float32)
@@ -771,6 +799,7 @@ class AsterEnv(brax_base.Env):
             "crash/payload_wall": f32(jnp.any(sys1.x_l[:2] < lo[:2]) | jnp.any(sys1.x_l > hi)),
             "crash/nonfinite": f32(~finite),
             "stalled": f32(stalled),
+            "missed": f32(missed),
             "terminated": f32(terminated),
             "truncated": f32(truncated),
             "track_completed": f32(completed),
@@ -797,7 +826,7 @@ class AsterEnv(brax_base.Env):
             "reward/target", "reward/safe", "reward/crash", "reward/smooth", "reward/shaping", "traversals",
             "inverted_traversals", "inverted_traversals_strict", "traversal_dist", "traversal_att_err_deg",
             "payload_above_rotor_time", "cable_slack_time", "speed_per_step", "crash", "crash/quad_ground", "crash/quad_wall",
-            "crash/payload_ground", "crash/payload_wall", "crash/nonfinite", "stalled", "terminated", "truncated",
+            "crash/payload_ground", "crash/payload_wall", "crash/nonfinite", "stalled", "missed", "terminated", "truncated",
             "track_completed", "completion_time",
         )
 
