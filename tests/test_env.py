@@ -291,6 +291,28 @@ def test_next_rot_observation_appends_the_frame_of_the_gate_after_next():
         EnvConfig(obs_next_rot=1)
 
 
+def test_rates_observation_appends_the_body_rates_over_their_limits_last():
+    """``obs_rates``: body rates (2, -5, 1.5) rad/s enter, after every other block, as
+    omega / omega_max = (0.2, -0.5, 0.5) (omega_max = [10, 10, 3]), in either frame (body
+    frame); the first values are the observation without it; sizes and block ends add 3."""
+    s = reset_1(jax.random.PRNGKey(4)).pipeline_state
+    ps = s.replace(sys=s.sys.replace(omega=jnp.array([2.0, -5.0, 1.5], jnp.float32)))
+    for frame in ("world", "heading"):
+        for extra in ({}, {"obs_height": True}, {"obs_height": True, "obs_next_rot": True}):
+            cfg = HOVER_CFG.replace(obs_frame=frame, **extra)
+            base, o = np.asarray(observation(cfg, ps)), np.asarray(observation(cfg.replace(obs_rates=True), ps))
+            assert o.shape == (base.size + 3,)
+            np.testing.assert_array_equal(o[:-3], base)
+            np.testing.assert_allclose(o[-3:], [0.2, -0.5, 0.5], atol=1e-6)
+    assert HOVER_CFG.replace(obs_rates=True).observation_prefixes == (37, 40)
+    assert HOVER_CFG.replace(obs_height=True, obs_rates=True).observation_prefixes == (37, 38, 41)
+    assert HOVER_CFG.replace(obs_height=True, obs_next_rot=True, obs_rates=True).observation_prefixes == (37, 38, 47, 50)
+    assert HOVER_CFG.replace(obs_height=True, obs_next_rot=True).observation_prefixes == (37, 38, 47)
+    assert AsterEnv(HOVER_CFG.replace(obs_height=True, obs_rates=True)).observation_size == 41
+    with pytest.raises(ValueError, match="obs_rates"):
+        EnvConfig(obs_rates=1)
+
+
 def test_expert_mask_is_inverted_gate_or_upside_down_body():
     """``AsterEnv.expert_mask``: True when the current waypoint (not the next) is inverted or
     the body's thrust axis points below the horizontal, in both observation frames, for a

@@ -363,6 +363,14 @@ def test_export_refuses_a_checkpoint_of_an_incompatible_version(tmp_path, demo, 
     assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err
 
 
+def test_export_refuses_a_run_that_observes_its_body_rates():
+    """``env.obs_rates`` (3 more observations) has no layout in the exporter yet: refused with
+    a message naming it, rather than exported with a wrong input description."""
+    with pytest.raises(export.IncompatibleCheckpointError, match="obs_rates"):
+        export.task_constants({"task": "aster", "env": {"obs_height": True, "obs_rates": True}})
+    assert export.task_constants({"task": "aster", "env": {"obs_rates": False}})["obs_height"] is False
+
+
 def test_onnx_option_needs_the_onnx_package_and_says_so(exported, tmp_path, capsys):
     import importlib.util
 

@@ -139,6 +139,13 @@ class EnvConfig:
     until it has passed; most of the shipped policy's go-arounds are into a gate just ahead of
     the one passed, above all an inverted one (``results/trials/2026-12-18-speed``).
     ``init_policy`` from a policy without it starts with zero weights on these inputs."""
+    obs_rates: bool = False
+    """append the quadrotor's body rates ``omega / omega_max`` (3 values, body frame: what a
+    flight computer's gyro measures) to the observation, last (not in the paper; False: the
+    paper's observation). The rate loop lags the commanded rates (``tau_rate``, moment
+    saturation), so with the previous action alone the actual rates are hidden from the
+    policy. ``init_policy`` from a policy without it starts with zero weights on them.
+    (Not yet supported by ``aster-jax export``, which refuses such a run.)"""
     sigma_p: float = 3.0
     """1/m, decay of the traversal position reward lambda_1 exp(-sigma_p |dx_q1|) (Table I)."""
     sigma_theta: float = 2.0
@@ -327,16 +334,19 @@ class EnvConfig:
 
     @property
     def observation_size(self) -> int:
-        """37, +1 with ``obs_height``, +9 with ``obs_next_rot``."""
-        return OBS_SIZE + int(self.obs_height) + 9 * int(self.obs_next_rot)
+        """37, +1 with ``obs_height``, +9 with ``obs_next_rot``, +3 with ``obs_rates``."""
+        return OBS_SIZE + int(self.obs_height) + 9 * int(self.obs_next_rot) + 3 * int(self.obs_rates)
 
     @property
     def observation_prefixes(self) -> tuple:
-        """The sizes at which this observation's blocks end: 37, then 38 with ``obs_height``,
-        then ``observation_size`` with ``obs_next_rot``. A policy for one of them sees the
+        """The sizes at which this observation's blocks end: 37, then +1 with ``obs_height``,
+        +9 with ``obs_next_rot``, +3 with ``obs_rates``. A policy for one of them sees the
         first values of this observation as its own (``train.widen_observation``)."""
-        sizes = [OBS_SIZE] + [OBS_SIZE + 1] * bool(self.obs_height)
-        return tuple(sizes + [self.observation_size] * bool(self.obs_next_rot))
+        sizes = [OBS_SIZE]
+        for on, n in ((self.obs_height, 1), (self.obs_next_rot, 9), (self.obs_rates, 3)):
+            if on:
+                sizes.append(sizes[-1] + n)
+        return tuple(sizes)
 
     def to_dict(self) -> dict:
         """Plain-Python view (for JSON next to checkpoints)."""
@@ -383,6 +393,8 @@ def _validate(cfg: EnvConfig) -> None:
         fail("obs_height", "must be true or false")
     if not isinstance(cfg.obs_next_rot, (bool, np.bool_)):
         fail("obs_next_rot", "must be true or false")
+    if not isinstance(cfg.obs_rates, (bool, np.bool_)):
+        fail("obs_rates", "must be true or false")
     if not number(cfg.floor_margin) or cfg.floor_margin <= 0:
         fail("floor_margin", "must be a positive number of metres")
     for name in ("shaping_attitude", "shaping_progress", "shaping_floor"):
@@ -555,7 +567,7 @@ def heading_frame(wp_rot: jax.Array) -> jax.Array:
 
 def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
     """The 37 scaled values of the module docstring (38 with ``cfg.obs_height``, 9 more with
-    ``cfg.obs_next_rot``), for the state ``s``."""
+    ``cfg.obs_next_rot``, 3 more with ``cfg.obs_rates``), for the state ``s``."""
     sys = s.sys
     R = so3.quat_to_rot(sys.quat)
     rot_T = s.wp_rot[0]
@@ -577,7 +589,8 @@ def observation(cfg: EnvConfig, s: AsterState) -> jax.Array:
         frame(rot_T).reshape(9),
         s.prev_action,
     ] + ([(sys.x_q[2:3] - cfg.workspace_lo[2]) / k_q[2]] if cfg.obs_height else [])
-      + ([frame(s.wp_rot[1]).reshape(9)] if cfg.obs_next_rot else []))
+      + ([frame(s.wp_rot[1]).reshape(9)] if cfg.obs_next_rot else [])
+      + ([sys.omega / s.params.omega_max] if cfg.obs_rates else []))
     return jnp.nan_to_num(obs, nan=0.0, posinf=1e3, neginf=-1e3)
 
 

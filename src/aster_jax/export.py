@@ -393,6 +393,9 @@ def task_constants(run_config: dict | None) -> dict:
         params = DynamicsParams.nominal(**dyn)
     except (ValueError, TypeError) as e:
         raise IncompatibleCheckpointError(f"the run's env.dynamics {dyn} is not understood: {e}") from None
+    if env.get("obs_rates"):
+        raise IncompatibleCheckpointError("the run observes its body rates (env.obs_rates), which the exporter "
+                                          "does not lay out yet; export a policy trained without it")
     vec = lambda name, default: tuple(float(v) for v in env.get(name, default))  # noqa: E731
     k_q = vec("k_q", K_Q)
     return {"k_q": k_q, "k_z": (k_q[2],), "k_v": vec("k_v", K_V), "k_l": vec("k_l", K_L),
