@@ -386,9 +386,11 @@ def test_miss_penalty_ends_an_episode_at_a_forward_crossing_that_is_not_a_traver
         assert m["traversals"] == float(not missed and kwargs in ({}, {"offset_y": 0.7})), kwargs
         base, _ = crossing(**kwargs)
         assert float(base.metrics["missed"]) == 0.0 and float(base.done) == 0.0, kwargs
-    for field, value in (("miss_penalty", -1.0), ("miss_radius", 0.5)):
-        with pytest.raises(ValueError, match=field):
-            HOVER_CFG.replace(**{field: value})
+    for fields, name in (({"miss_penalty": -1.0}, "miss_penalty"), ({"miss_radius": 0.0}, "miss_radius"),
+                         ({"miss_penalty": 7.0, "miss_radius": 0.5}, "miss_radius")):
+        with pytest.raises(ValueError, match=name):
+            HOVER_CFG.replace(**fields)
+    assert HOVER_CFG.replace(L=2.0).miss_radius == 1.5  # a wide gate is fine while the option is off
 
 
 def test_truncation_reports_final_obs_and_fresh_start():

@@ -385,8 +385,10 @@ def _validate(cfg: EnvConfig) -> None:
         fail("waypoint_timeout_s", "must be None or a positive number of seconds")
     if cfg.miss_penalty is not None and (not number(cfg.miss_penalty) or cfg.miss_penalty < 0):
         fail("miss_penalty", "must be None or a finite number >= 0")
-    if not number(cfg.miss_radius) or cfg.miss_radius <= cfg.L:
-        fail("miss_radius", f"must be a number of metres > L ({cfg.L})")
+    if not number(cfg.miss_radius) or cfg.miss_radius <= 0:
+        fail("miss_radius", "must be a positive number of metres")
+    if cfg.miss_penalty is not None and cfg.miss_radius <= cfg.L:
+        fail("miss_radius", f"must exceed L ({cfg.L}) with miss_penalty, or no crossing could be a miss")
     if cfg.obs_frame not in OBS_FRAMES:
         fail("obs_frame", f"must be one of {OBS_FRAMES}")
     if not isinstance(cfg.obs_height, (bool, np.bool_)):
