@@ -518,23 +518,24 @@ def traversal(cfg: EnvConfig, x_prev, x_new, rot_B_new, wp_pos, wp_rot, eps_deg=
     with ``|x_q - x_wp| < L`` and ``theta_err < eps_theta`` (or ``eps_deg``) after the step.
     Returns ``(traversed, distance, theta_err)`` (bool, m, rad).
     """
-    x_t = wp_rot[:, 0]
-    before = jnp.dot(x_prev - wp_pos, x_t)
-    after = jnp.dot(x_new - wp_pos, x_t)
     dist = jnp.sqrt(jnp.sum((x_new - wp_pos) ** 2))
     theta = attitude_error(rot_B_new, wp_rot)
     eps = math.radians(cfg.eps_theta) if eps_deg is None else jnp.deg2rad(eps_deg)
-    ok = (before <= 0.0) & (after > 0.0) & (dist < cfg.L) & (theta < eps)
+    ok = plane_crossed(x_prev, x_new, wp_pos, wp_rot) & (dist < cfg.L) & (theta < eps)
     return ok, dist, theta
 
 
-def missed_crossing(cfg: EnvConfig, x_prev, x_new, wp_pos, wp_rot, traversed) -> jax.Array:
-    """A forward crossing of the gate plane (as in ``traversal``) within ``miss_radius`` of
-    the gate's centre after the step that is not a traversal (bool)."""
+def plane_crossed(x_prev, x_new, wp_pos, wp_rot) -> jax.Array:
+    """``(x_q - x_wp) . x_T`` went from <= 0 before the step to > 0 after it (bool)."""
     x_t = wp_rot[:, 0]
-    crossed = (jnp.dot(x_prev - wp_pos, x_t) <= 0.0) & (jnp.dot(x_new - wp_pos, x_t) > 0.0)
-    near = jnp.sqrt(jnp.sum((x_new - wp_pos) ** 2)) < cfg.miss_radius
-    return crossed & near & ~traversed
+    return (jnp.dot(x_prev - wp_pos, x_t) <= 0.0) & (jnp.dot(x_new - wp_pos, x_t) > 0.0)
+
+
+def missed_crossing(cfg: EnvConfig, x_prev, x_new, wp_pos, wp_rot, traversed, dist) -> jax.Array:
+    """A forward crossing of the gate plane (``plane_crossed``) ``dist`` < ``miss_radius``
+    from the gate's centre after the step (``traversal``'s distance) that is not a
+    traversal (bool)."""
+    return plane_crossed(x_prev, x_new, wp_pos, wp_rot) & (dist < cfg.miss_radius) & ~traversed
 
 
 def reward_target(cfg: EnvConfig, traversed, dist, theta_err) -> jax.Array:
@@ -746,7 +747,7 @@ class AsterEnv(brax_base.Env):
         else:
             stalled = jnp.zeros((), bool)
         if cfg.miss_penalty is not None and not self.track_mode:  # static: off by default
-            missed = missed_crossing(cfg, s.sys.x_q, sys1.x_q, s.wp_pos[0], s.wp_rot[0], trav) & ~crashed & ~stalled
+            missed = missed_crossing(cfg, s.sys.x_q, sys1.x_q, s.wp_pos[0], s.wp_rot[0], trav, dist) & ~crashed & ~stalled
         else:
             missed = jnp.zeros((), bool)
         terms = {
