@@ -30,7 +30,7 @@ EXPORT_DIR="${1:-}"
 if [[ -z "$EXPORT_DIR" ]]; then
   EXPORT_DIR="$BUILD_DIR/demo_export"
   rm -rf "$BUILD_DIR/demo_policy"
-  JAX_PLATFORMS=cpu "$PYTHON" -m aster_jax.export "$BUILD_DIR/demo_policy" --out "$EXPORT_DIR" \
+  JAX_PLATFORMS=cpu "$PYTHON" -m aster_jax.cli export "$BUILD_DIR/demo_policy" --out "$EXPORT_DIR" \
     --write-demo-policy >&2
 fi
 exec "$BUILD_DIR/aster_policy_check" "$EXPORT_DIR/policy.ts" "$EXPORT_DIR/check_observations.f32" \

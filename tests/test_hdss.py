@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from aster_jax import dynamics, hdss, so3
+from aster_jax import dynamics, hdss, replay, so3
 
 P = dynamics.DynamicsParams.nominal()
 CFG = hdss.HDSSConfig()
@@ -39,8 +39,8 @@ def _replayed(key, wp_rot):
     traj = hdss.seed_trajectory(key, P, WP, wp_rot, CFG)
     out = {}
     for mode in ("rate", "force"):
-        states = hdss.replay(P, traj, mode, n_extra=20)
-        out[mode] = hdss.traversal_check(P, states, WP, wp_rot, CFG.K - traj.start)
+        states = replay.replay(P, traj, mode, n_extra=20)
+        out[mode] = replay.traversal_check(P, states, WP, wp_rot, CFG.K - traj.start)
     out["feasible"] = traj.feasible
     out["slack"] = jnp.any(~traj.taut)
     return out
@@ -321,8 +321,8 @@ def test_replay_without_lead_compensation_is_worse():
     @jax.jit
     @jax.vmap
     def dist(traj):
-        states = hdss.replay(P, traj, "rate")
-        return hdss.traversal_check(P, states, WP, R, CFG.K - traj.start)["dist_goal"]
+        states = replay.replay(P, traj, "rate")
+        return replay.traversal_check(P, states, WP, R, CFG.K - traj.start)["dist_goal"]
 
     d_lead, d_plain = np.asarray(dist(trajs)), np.asarray(dist(plain))
     assert np.median(d_plain) > 3 * np.median(d_lead)  # measured: ~10x
@@ -445,8 +445,8 @@ def test_flip_seeds_start_near_upright_stay_feasible_and_replay_into_the_inverte
             traj = hdss.seed_trajectory(k, P, wp, rot, cfg, LO, HI)
             if not with_replay:
                 return traj, None
-            states = hdss.replay(P, traj, "rate", n_extra=20)
-            return traj, hdss.traversal_check(P, states, wp, rot, cfg.K - traj.start)
+            states = replay.replay(P, traj, "rate", n_extra=20)
+            return traj, replay.traversal_check(P, states, wp, rot, cfg.K - traj.start)
 
         run = jax.jit(jax.vmap(one, in_axes=(0, None)))
         return lambda rot: _np(run(keys, rot))

@@ -2,7 +2,7 @@
 
 Owns the evaluation protocol (the deterministic action ``tanh(mean)``, nominal physical
 parameters unless a variation is asked for, the paper's random 10-waypoint tracks) and the
-per-track metrics; the ``aster-jax eval`` command (``add_eval_arguments``, ``run_eval``).
+per-track metrics; ``evaluate_policy`` is what ``aster-jax eval`` runs (the CLI only parses).
 It must not change the environment, the dynamics or the learner: it flies ``env.AsterEnv``
 in evaluation mode (``reset_with_track``) and reads the env's per-step ``metrics``.
 Figures are drawn by ``plots.py``.
@@ -10,13 +10,14 @@ Figures are drawn by ``plots.py``.
 Public API
 ----------
 ``evaluate_tracks(policy_fn, tracks, env_config, ...) -> EvalResult``   the library entry
+``evaluate_policy(policy, tracks, ...) -> Report``   a saved policy: fly, write report.md,
+                                 metrics.csv/json and figures (``aster-jax eval``)
 ``eval_env_config(base, payload_mass_scale, cable_length_scale, tracks)``  the eval env
-``random_tracks(count, n_waypoints, config, seed)``   the paper's random tracks
+``random_tracks(count, n_waypoints, config, seed)``   random tracks (the protocol's by default)
+``protocol_config(config)``      ``config`` with the protocol's sampler and time limit
 ``resolve_tracks(spec, ...)``    ``NAME`` | ``FILE`` | ``random`` -> list of ``tracks.Track``
-``load_eval_policy(path)``       policy + the env config it was trained with
 ``rollout(policy_fn, env, state0, n_steps, record)``   the compiled flight (below)
-``summarize(metrics)``           success rate, mean completion time, crash causes
-``add_eval_arguments(parser)``, ``run_eval(args) -> int``   the CLI
+``summarize(metrics)``           success rate, mean completion time, crash causes, gate kinds
 
 The compiled flight: ONE jitted ``lax.while_loop`` over ``jax.vmap(env.step)`` flies a
 batch of tracks (one per env, hundreds at once) and accumulates the metrics in its carry
@@ -37,11 +38,15 @@ Metric definitions (per track; ``dt = 0.01`` s, statistics over the steps of the
 * ``payload_above_rotor_s``: time with ``z_l^B > 0``; ``cable_slack_s``: time slack.
 * ``crashed`` and ``crash_cause`` (``quad_ground``, ``quad_wall`` (walls or ceiling),
   ``payload_ground``, ``payload_wall``, ``nonfinite``); ``timed_out``.
+
+By gate kind (``summarize``, over all tracks): ``inverted_from_flight`` counts the inverted
+gates whose gate before was an upright one that the policy passed itself (``reached``) and
+how many of them it passed (``passed``): the entry into inverted flight from flight, the
+heart of the task; ``inverted_first`` counts inverted first gates (flown from the hover start).
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -58,9 +63,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from aster_jax import so3
+from aster_jax import rundir, so3
+from aster_jax import sampler as smp
 from aster_jax import tracks as tr
-from aster_jax.env import AsterEnv, EnvConfig, attitude_error
+from aster_jax.config import EnvConfig, EpisodeConfig
+from aster_jax.env import AsterEnv, attitude_error
 
 CRASH_CAUSES = ("quad_ground", "quad_wall", "payload_ground", "payload_wall", "nonfinite")
 TABLE2_TRACKS = ("ribbon", "croissant", "multi_heading")
@@ -92,7 +99,7 @@ def eval_env_config(base: Optional[EnvConfig] = None, payload_mass_scale: float 
     needs_hdss = any(t.start_type == "hdss" for t in tracks)
     hdss_cfg = base.hdss if needs_hdss else dataclasses.replace(base.hdss, hdss_fraction=0.0)
     try:
-        return base.replace(randomize={}, dynamics=dyn, hdss=hdss_cfg)
+        return dataclasses.replace(base, randomize={}, dynamics=dyn, hdss=hdss_cfg)
     except ValueError as e:
         raise EvalError(str(e)) from None
 
@@ -100,42 +107,31 @@ def eval_env_config(base: Optional[EnvConfig] = None, payload_mass_scale: float 
 # ============================================================================ tracks
 def random_tracks(count: int, n_waypoints: int = 10, config: Optional[EnvConfig] = None,
                   seed: int = 0) -> list[tr.Track]:
-    """``count`` random tracks of ``n_waypoints`` from the training sampler (SPEC §7).
+    """``count`` random tracks of ``n_waypoints`` from ``config``'s sampler (default: the
+    protocol's, ``EnvConfig()``), time limit ``config.episode.length_s``.
 
     Track ``i`` equals ``tracks.random_track(jax.random.fold_in(PRNGKey(seed), i),
-    n_waypoints, config)`` (tested); drawn in one vmapped program instead of ``count``
-    eager calls. Hover start 1 m behind the first waypoint (the env raises it where the
-    payload would hang less than 0.2 m above the floor, ``env.hover_start``), time limit
-    ``config.episode_length_s``.
+    n_waypoints, config.sampler, ...)`` (tested); drawn in one vmapped program. Hover start 1 m
+    behind the first waypoint (the env raises it where the payload would hang less than 0.2 m
+    above the floor, ``env.hover_start``).
     """
     if count <= 0 or n_waypoints <= 0:
         raise EvalError(f"--num-tracks and --num-waypoints must be positive, got {count}, {n_waypoints}")
     config = config if config is not None else EnvConfig()
-    sp = tr.SamplerParams.from_config(config)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(count))
-    pos, rot = jax.jit(jax.vmap(lambda k: tr.random_track_arrays(k, n_waypoints, sp)))(keys)
+    pos, rot = jax.jit(jax.vmap(lambda k: smp.sample_waypoints(k, n_waypoints, config.sampler)))(keys)
     pos, rot = np.asarray(pos, float), np.asarray(rot, float)
-    return [tr.sampled_track(pos[i], rot[i], config, f"random-s{seed}-{i:03d}") for i in range(count)]
+    ep = config.episode
+    return [tr.sampled_track(pos[i], rot[i], ep.length_s, f"random-s{seed}-{i:03d}", ep.workspace_lo, ep.workspace_hi)
+            for i in range(count)]
 
 
-# Sampler options that are not in the paper (training aids); the paper's random tracks leave them off.
-_TRAINING_ONLY_SAMPLER = {"wp_min_separation": 0.0, "wp_height_inverted_lo": None, "wp_inverted_max_drop": None,
-                          "wp_tilt_share": 0.0, "wp_ahead_share": 0.0}
-# The rest of the random-track protocol: SPEC §7's offsets and heights, and this project's
-# choices where the paper gives none (inverted share, region, heading noise, the 10 s limit).
-# Fixed at EnvConfig's defaults, so that a run trained on other values is still evaluated on
-# the same tracks as every other policy.
-_PROTOCOL_FIELDS = ("wp_offset_xy", "wp_height", "wp_region_xy", "p_inverted", "heading_noise_deg",
-                    "episode_length_s")
-
-
-def paper_sampler(config: EnvConfig) -> EnvConfig:
-    """``config`` with the random-track sampler and time limit of the evaluation protocol: the
-    options that are not in the paper off, the others at ``EnvConfig``'s defaults, so that
-    random evaluation tracks are the same whatever a policy was trained on."""
-    protocol = EnvConfig()
-    return dataclasses.replace(config, **_TRAINING_ONLY_SAMPLER,
-                               **{k: getattr(protocol, k) for k in _PROTOCOL_FIELDS})
+def protocol_config(config: EnvConfig) -> EnvConfig:
+    """``config`` with the evaluation protocol's random-track sampler and time limit (the
+    defaults of ``SamplerConfig`` and ``EpisodeConfig.length_s``), so that random evaluation
+    tracks are the same whatever a policy was trained on."""
+    episode = dataclasses.replace(config.episode, length_s=EpisodeConfig().length_s)
+    return dataclasses.replace(config, sampler=smp.SamplerConfig(), episode=episode)
 
 
 def resolve_tracks(spec: str, num_tracks: int = 200, num_waypoints: int = 10, seed: int = 0,
@@ -144,13 +140,13 @@ def resolve_tracks(spec: str, num_tracks: int = 200, num_waypoints: int = 10, se
     ``run_sampler`` the run's own options as in ``config``); a named track; or a JSON track file."""
     config = config if config is not None else EnvConfig()
     if spec == "random":
-        return random_tracks(num_tracks, num_waypoints, config if run_sampler else paper_sampler(config), seed)
+        return random_tracks(num_tracks, num_waypoints, config if run_sampler else protocol_config(config), seed)
     key = spec.lower().replace("-", "_").replace(" ", "_")
     if key in tr.NAMED_TRACKS:
         return [tr.named_track(key)]
     if os.path.isfile(spec):
         try:
-            return [tr.load_track(spec, config.workspace_lo, config.workspace_hi)]
+            return [tr.load_track(spec, config.episode.workspace_lo, config.episode.workspace_hi)]
         except tr.TrackFileError as e:
             raise EvalError(str(e)) from None
         except (OSError, UnicodeDecodeError) as e:
@@ -403,7 +399,7 @@ def evaluate_tracks(policy_fn: PolicyFn, tracks: Sequence[tr.Track], env_config:
     dt = cfg.dt
     groups: dict[int, list[int]] = {}
     for i, t in enumerate(tracks):
-        t.check_workspace(cfg.workspace_lo, cfg.workspace_hi)
+        t.check_workspace(cfg.episode.workspace_lo, cfg.episode.workspace_hi)
         groups.setdefault(t.n_waypoints, []).append(i)
     for idx in groups.values():
         group = [tracks[i] for i in idx]
@@ -425,7 +421,8 @@ def evaluate_tracks(policy_fn: PolicyFn, tracks: Sequence[tr.Track], env_config:
 
 
 def summarize(metrics: Sequence[dict]) -> dict:
-    """Success rate, mean completion time of the successful tracks, crash causes."""
+    """Success rate, mean completion time of the successful tracks, crash causes, and the
+    pass counts by gate kind (``gate_kinds``)."""
     n = len(metrics)
     ok = [m for m in metrics if m["success"]]
     causes: dict[str, int] = {}
@@ -446,49 +443,32 @@ def summarize(metrics: Sequence[dict]) -> dict:
         "timeouts": sum(m["timed_out"] for m in metrics),
         "crash_causes": causes,
         "mean_payload_above_rotor_s": mean([m["payload_above_rotor_s"] or 0.0 for m in metrics]),
+        **gate_kinds(metrics),
     }
 
 
-# ============================================================================ policies
-def _find_run_config(path: Path) -> Optional[Path]:
-    for p in (path, path.parent, path.parent.parent):
-        if (p / "config.json").is_file():
-            return p / "config.json"
-    return None
-
-
-def load_eval_policy(path: str | os.PathLike):
-    """``(policy, env_config, run_dir)``: ``train.load_policy(path)`` and the env config of
-    the run it belongs to (its ``config.json``; ``EnvConfig()`` when there is none)."""
-    from aster_jax import train
-
-    path = Path(path)
-    if not path.exists():
-        raise EvalError(f"{path}: no such policy (expected a run directory, its policy/ folder or a checkpoint)")
-    try:
-        policy = train.load_policy(path)
-    except train.TrainError as e:
-        raise EvalError(str(e)) from None
-    net = policy.network
-    cfg_file = _find_run_config(path.absolute())
-    env_config = EnvConfig()
-    run_dir = cfg_file.parent if cfg_file is not None else path
-    if cfg_file is not None:
-        try:
-            data = json.loads(cfg_file.read_text())
-            if data.get("task", "aster") != "aster":
-                raise EvalError(f"{path}: trained on task {data.get('task')!r}, not 'aster'")
-            if data.get("env"):
-                env_config = EnvConfig.from_dict(data["env"])
-        except (json.JSONDecodeError, ValueError, TypeError) as e:
-            if isinstance(e, EvalError):
-                raise
-            raise EvalError(f"{cfg_file}: cannot read the run's env config ({e})") from None
-    n_obs = env_config.observation_size
-    if (net.observation_size, net.action_size) != (n_obs, 4):
-        raise EvalError(f"{path}: the policy maps {net.observation_size} -> {net.action_size} values, not the "
-                        f"ASTER task's {n_obs} -> 4 of its run's env config (trained on another task?)")
-    return policy, env_config, run_dir
+def gate_kinds(metrics: Sequence[dict]) -> dict:
+    """Gates reached and passed, by kind: ``inverted_from_flight`` (an inverted gate whose gate
+    before was an upright one the policy passed), ``upright_from_flight``, ``after_inverted``
+    (any gate after a passed inverted one) and ``inverted_first`` (an inverted first gate,
+    flown from the hover start). A gate is reached when the one before it was passed."""
+    out = {k: {"reached": 0, "passed": 0} for k in ("inverted_from_flight", "upright_from_flight",
+                                                    "after_inverted", "inverted_first")}
+    for m in metrics:
+        inv, passed = m["gate_inverted"], [t is not None for t in m["gate_time_s"]]
+        for i, (gate_inv, ok) in enumerate(zip(inv, passed)):
+            if i == 0:
+                kind = "inverted_first" if gate_inv else None
+            elif not passed[i - 1]:
+                kind = None
+            elif inv[i - 1]:
+                kind = "after_inverted"
+            else:
+                kind = "inverted_from_flight" if gate_inv else "upright_from_flight"
+            if kind is not None:
+                out[kind]["reached"] += 1
+                out[kind]["passed"] += int(ok)
+    return out
 
 
 # ============================================================================ reports
@@ -553,7 +533,8 @@ def summary_line(s: dict) -> str:
     causes = ", ".join(f"{k} {v}" for k, v in sorted(s["crash_causes"].items())) or "none"
     return (f"success {100 * s['success_rate']:.1f} % ({s['successes']}/{s['tracks']}), mean completion time "
             f"{_fmt(s['mean_completion_time_s'])} s (successful tracks), mean waypoints passed "
-            f"{s['mean_waypoints_passed']:.2f}, crashes {s['crashes']} ({causes}), timeouts {s['timeouts']}")
+            f"{s['mean_waypoints_passed']:.2f}, crashes {s['crashes']} ({causes}), timeouts {s['timeouts']}, "
+            f"inverted gates from flight {s['inverted_from_flight']['passed']}/{s['inverted_from_flight']['reached']}")
 
 
 def limits_line(tracks: list[tr.Track], override: Optional[float] = None) -> str:
@@ -570,121 +551,108 @@ def command_line() -> str:
     return " ".join(shlex.quote(a) for a in [os.path.basename(sys.argv[0]) if sys.argv else "aster-jax"] + sys.argv[1:])
 
 
-# ============================================================================ CLI
-def add_eval_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``aster-jax eval``."""
-    p.add_argument("policy", metavar="POLICY", help="run directory, its policy/ folder, or a checkpoint folder")
-    p.add_argument("--track", action="append", default=None, metavar="NAME|FILE|random",
-                   help=f"track to fly: a named track ({', '.join(tr.NAMED_TRACKS)}), a JSON track file, or "
-                        "'random' (--num-tracks random tracks from the paper's sampler, SPEC §7); "
-                        "repeatable (default: ribbon)")
-    p.add_argument("--run-sampler", action="store_true",
-                   help="draw random tracks with the run's own sampler options and time limit (env.p_inverted, "
-                        "wp_*, heading_noise_deg, episode_length_s) instead of the evaluation protocol's")
-    p.add_argument("--num-tracks", type=int, default=200, help="random tracks to fly (default 200, the paper's)")
-    p.add_argument("--num-waypoints", type=int, default=10, help="waypoints per random track (default 10)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random tracks (default 0)")
-    p.add_argument("--payload-mass-scale", type=float, default=1.0,
-                   help="payload mass as a multiple of the nominal one (Table III: 0.6 .. 1.4)")
-    p.add_argument("--cable-length-scale", type=float, default=1.0,
-                   help="cable length as a multiple of the nominal one (Table III: 0.6 .. 1.4)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="S",
-                   help="seconds each track may take, for every track flown (default: the track's own; "
-                        "random tracks: 10 s, EnvConfig's episode_length_s; with --run-sampler the run's own)")
-    p.add_argument("--out", default=None, help="output folder (default: RUN_DIR/eval)")
-    p.add_argument("--no-figure", action="store_true", help="write no figures")
-    p.add_argument("--plot-tracks", type=int, default=1, help="random tracks to draw (default: the first)")
-    p.add_argument("--animate", action="store_true", help="also write a GIF of each drawn flight (needs pillow)")
-    p.add_argument("--keyframe-dt", type=float, default=0.25, help="seconds between keyframes in the figure")
+# ============================================================================ a saved policy
+@dataclasses.dataclass
+class Report:
+    """What ``evaluate_policy`` flew and wrote."""
+
+    result: EvalResult
+    summary: dict  # over every track flown
+    random_summary: Optional[dict]  # over the random tracks, if any
+    out: Path
+    files: list  # written: report.md, metrics.csv, metrics.json, figures
+    notes: list  # one line each, e.g. an animation that could not be written
 
 
-def run_eval(args: argparse.Namespace) -> int:
-    """``aster-jax eval``: fly, print a summary, write report.md, metrics.csv/json, figures."""
+def load_policy(path) -> rundir.SavedPolicy:
+    """A saved ASTER policy and its run (``rundir.open_policy``); ``EvalError`` otherwise."""
     try:
-        return _run_eval(args)
-    except EvalError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        saved = rundir.open_policy(path)
+    except rundir.RunError as e:
+        raise EvalError(str(e)) from None
+    net, n_obs = saved.policy.network, saved.env_config.observation_size
+    if (net.observation_size, net.action_size) != (n_obs, 4):
+        raise EvalError(f"{path}: the policy maps {net.observation_size} -> {net.action_size} values, not the "
+                        f"ASTER task's {n_obs} -> 4 of its run's env config (trained on another task?)")
+    return saved
 
 
-def _run_eval(args: argparse.Namespace) -> int:
-    from aster_jax import plots
-
-    if args.num_tracks <= 0 or args.num_waypoints <= 0:
+def evaluate_policy(policy, track_specs: Sequence[str] = ("ribbon",), *, num_tracks: int = 200,
+                    num_waypoints: int = 10, seed: int = 0, run_sampler: bool = False,
+                    payload_mass_scale: float = 1.0, cable_length_scale: float = 1.0,
+                    time_limit: Optional[float] = None, out=None, figures: bool = True, plot_tracks: int = 1,
+                    animate: bool = False, keyframe_dt: float = 0.25) -> Report:
+    """Fly a saved policy on ``track_specs`` (``resolve_tracks``; random tracks: the protocol's
+    unless ``run_sampler``) and write ``report.md``, ``metrics.csv``, ``metrics.json`` and the
+    figures into ``out`` (default ``RUN/eval``)."""
+    if num_tracks <= 0 or num_waypoints <= 0:
         raise EvalError("--num-tracks and --num-waypoints must be positive")
-    if not (args.keyframe_dt > 0):
+    if not keyframe_dt > 0:
         raise EvalError("--keyframe-dt must be positive")
-    if args.time_limit is not None and not (0 < args.time_limit < float("inf")):
-        raise EvalError(f"--time-limit must be a positive number of seconds, got {args.time_limit}")
-    specs = args.track or ["ribbon"]
-    policy, base_cfg, run_dir = load_eval_policy(args.policy)
+    if time_limit is not None and not (0 < time_limit < float("inf")):
+        raise EvalError(f"--time-limit must be a positive number of seconds, got {time_limit}")
+    saved = load_policy(policy)
     tracks: list[tr.Track] = []
-    for spec in specs:
-        tracks += resolve_tracks(spec, args.num_tracks, args.num_waypoints, args.seed, base_cfg, args.run_sampler)
-    if args.time_limit is not None:
-        tracks = [dataclasses.replace(t, time_limit_s=float(args.time_limit)) for t in tracks]
-    cfg = eval_env_config(base_cfg, args.payload_mass_scale, args.cable_length_scale, tracks)
-    out = Path(args.out) if args.out else Path(run_dir) / "eval"
+    for spec in track_specs:
+        tracks += resolve_tracks(spec, num_tracks, num_waypoints, seed, saved.env_config, run_sampler)
+    if time_limit is not None:
+        tracks = [dataclasses.replace(t, time_limit_s=float(time_limit)) for t in tracks]
+    cfg = eval_env_config(saved.env_config, payload_mass_scale, cable_length_scale, tracks)
+    out = Path(out) if out else saved.run_dir / "eval"
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise EvalError(f"--out {out}: cannot create the folder ({e})") from None
-    n_random = sum(1 for t in tracks if t.name.startswith("random-"))
-    drawn = [i for i, t in enumerate(tracks) if not t.name.startswith("random-")]
-    drawn += [i for i, t in enumerate(tracks) if t.name.startswith("random-")][:max(args.plot_tracks, 0)]
-    want_fig = not args.no_figure
-    result = evaluate_tracks(policy, tracks, cfg, seed=args.seed, record=want_fig)
+    result = evaluate_tracks(saved.policy, tracks, cfg, seed=seed, record=figures)
+    randoms = [m for m in result.metrics if m["track"].startswith("random-")]
+    report = Report(result, summarize(result.metrics), summarize(randoms) if randoms else None, out, [], [])
+    if figures:
+        named = [i for i, t in enumerate(tracks) if not t.name.startswith("random-")]
+        drawn = named + [i for i, t in enumerate(tracks) if t.name.startswith("random-")][:max(plot_tracks, 0)]
+        _draw(report, drawn, keyframe_dt, animate)
+    _write(report, str(policy), seed, payload_mass_scale, cable_length_scale, num_waypoints, time_limit)
+    return report
 
-    limit = f"   time limit {args.time_limit:g} s" if args.time_limit is not None else ""
-    print(f"policy: {args.policy}   payload mass x{args.payload_mass_scale:g}, cable length x{args.cable_length_scale:g}"
-          f"{limit}   ({len(tracks)} track(s), {result.wall_s:.1f} s)")
-    shown = [m for m in result.metrics if not m["track"].startswith("random-")]
-    if n_random:
-        shown += [m for m in result.metrics if m["track"].startswith("random-")][:5]
-    print(f"{'track':<18}{'passed':>8}  {'result':<24}{'time s':>8}{'avg m/s':>9}{'max m/s':>9}{'above s':>9}")
-    for m in shown:
-        print(f"{m['track']:<18}{m['waypoints_passed']:>4}/{m['n_waypoints']:<3}  {result_line(m):<24}"
-              f"{_fmt(m['completion_time_s']):>8}{_fmt(m['avg_speed_mps']):>9}{_fmt(m['max_speed_mps']):>9}"
-              f"{_fmt(m['payload_above_rotor_s']):>9}")
-    if n_random > 5:
-        print(f"... ({n_random - 5} more random tracks in metrics.csv)")
-    summary = summarize(result.metrics)
-    if n_random:
-        summary_r = summarize([m for m in result.metrics if m["track"].startswith("random-")])
-        print(f"random ({n_random} tracks, {args.num_waypoints} waypoints, seed {args.seed}): {summary_line(summary_r)}")
-    else:
-        summary_r = None
 
-    figures = []
-    if want_fig:
-        for i in drawn:
-            f = out / f"{tracks[i].name}_3d.png"
-            plots.plot_flight_3d(result.flights[i], tracks[i], path=f, keyframe_dt=args.keyframe_dt,
-                                 title=f"{tracks[i].name}: {result_line(result.metrics[i])}")
-            figures.append(f)
-            if args.animate:
-                g = out / f"{tracks[i].name}.gif"
-                msg = plots.animate_flight(result.flights[i], tracks[i], g)
-                if msg:
-                    print(msg)
-                else:
-                    figures.append(g)
+def _draw(report: Report, drawn: list, keyframe_dt: float, animate: bool) -> None:
+    from aster_jax import plots
 
-    clean = result.metrics
-    write_csv(out / "metrics.csv", clean)
+    result = report.result
+    for i in drawn:
+        track = result.tracks[i]
+        f = report.out / f"{track.name}_3d.png"
+        plots.plot_flight_3d(result.flights[i], track, path=f, keyframe_dt=keyframe_dt,
+                             title=f"{track.name}: {result_line(result.metrics[i])}")
+        report.files.append(f)
+        if animate:
+            g = report.out / f"{track.name}.gif"
+            msg = plots.animate_flight(result.flights[i], track, g)
+            if msg:
+                report.notes.append(msg)
+            else:
+                report.files.append(g)
+
+
+def _write(report: Report, policy: str, seed: int, mass: float, cable: float, num_waypoints: int,
+           time_limit: Optional[float]) -> None:
+    """report.md, metrics.csv and metrics.json of ``report``."""
+    result, out, cfg = report.result, report.out, report.result.config
+    figures = list(report.files)
+    write_csv(out / "metrics.csv", result.metrics)
     with open(out / "metrics.json", "w") as fh:
-        json.dump({"policy": str(args.policy), "payload_mass_scale": args.payload_mass_scale,
-                   "cable_length_scale": args.cable_length_scale, "seed": args.seed, "summary": summary,
-                   "random_summary": summary_r, "tracks": clean}, fh, indent=2)
-    md = [f"# Evaluation of `{args.policy}`", "", f"Command: `{command_line()}`", "",
-          f"Payload mass x{args.payload_mass_scale:g} ({float(cfg.dynamics_params().m_l) * 1e3:.1f} g), cable length "
-          f"x{args.cable_length_scale:g} ({float(cfg.dynamics_params().l):.3f} m); deterministic action; "
-          f"domain randomisation off.", "", f"Time limit: {limits_line(tracks, args.time_limit)}.", ""]
-    if summary_r:
-        md += [f"Random tracks ({n_random}, {args.num_waypoints} waypoints, seed {args.seed}): {summary_line(summary_r)}", ""]
-    md += [track_report([m for m in result.metrics if not m["track"].startswith("random-")] or result.metrics[:20])]
+        json.dump({"policy": policy, "payload_mass_scale": mass, "cable_length_scale": cable, "seed": seed,
+                   "summary": report.summary, "random_summary": report.random_summary, "tracks": result.metrics},
+                  fh, indent=2)
+    params = cfg.dynamics_params()
+    md = [f"# Evaluation of `{policy}`", "", f"Command: `{command_line()}`", "",
+          f"Payload mass x{mass:g} ({float(params.m_l) * 1e3:.1f} g), cable length x{cable:g} "
+          f"({float(params.l):.3f} m); deterministic action; domain randomisation off.", "",
+          f"Time limit: {limits_line(result.tracks, time_limit)}.", ""]
+    if report.random_summary:
+        md += [f"Random tracks ({report.random_summary['tracks']}, {num_waypoints} waypoints, seed {seed}): "
+               f"{summary_line(report.random_summary)}", ""]
+    named = [m for m in result.metrics if not m["track"].startswith("random-")]
+    md += [track_report(named or result.metrics[:20])]
     md += ["", "Figures: " + (", ".join(f"`{f.name}`" for f in figures) or "none")]
     (out / "report.md").write_text("\n".join(md) + "\n")
-    print(f"wrote {out / 'report.md'}, {out / 'metrics.csv'}, {out / 'metrics.json'}"
-          + (f", {len(figures)} figure(s)" if figures else ""))
-    return 0
+    report.files = [out / "report.md", out / "metrics.csv", out / "metrics.json"] + figures

@@ -1,15 +1,15 @@
 """A closed-loop expert for the inverted gates, trained by gradient through the dynamics.
 
 Not in the paper. PPO policies trained here learn upright flight but, from upright flight,
-did not pass inverted gates (results/policy/TRAINING.md, sessions 1-9). The dynamics are
+did not pass inverted gates (experiments/HISTORY.md, sessions 1-9). The dynamics are
 pure JAX and differentiable, so a policy can be improved directly on the manoeuvre by
 back-propagation through time (an analytic policy gradient, as brax's ``apg`` agent):
 
-* a *case* is one of ``transitions.sample_problem``'s problems (the system at an upright
-  gate, moving, with an inverted gate after it; or, with ``hover_share``, hovering where an
-  evaluation track starts, 1 m behind an inverted first gate), with the training sampler's
-  next waypoint after the inverted gate, at randomised parameters (``dynamics.randomize``);
-* the policy (the ASTER MLP, the env's own 37-value observation in the run's ``obs_frame``,
+* a *case* (``sample_case``) is the system at an upright gate, moving, with an inverted gate
+  after it; or, with ``hover_share``, hovering where an evaluation track starts, 1 m behind
+  an inverted first gate; with the training sampler's next waypoint after the inverted
+  gate, at randomised parameters (``dynamics.randomize``);
+* the policy (the ASTER MLP, the env's own observation of the run's ``env.obs``,
   deterministic action ``tanh(mean)`` plus small Gaussian noise) flies the case for
   ``horizon_steps`` control steps through ``dynamics.step``;
 * ``case_loss``: the soft minimum over the steps of ``gate_cost`` (distance to the gate,
@@ -23,9 +23,6 @@ back-propagation through time (an analytic policy gradient, as brax's ``apg`` ag
   adds ``w_next`` times the soft minimum of ``gate_cost`` toward the waypoint after the gate
   over the steps after the pass (up to the first exit; nothing when the gate is not
   passed): flying on toward the next gate, not only surviving the pass (0: off, as E3);
-  ``w_time > 0`` adds ``w_time`` times the time since the start (s, at the end of the step)
-  to each step's ``gate_cost`` inside the soft minimum: of two equally good passes the
-  earlier is cheaper, so the expert learns to reach the gate sooner (0: off, as E3);
 * Adam on the MLP weights (global-norm clipping), a fresh batch of cases per step.
 
 ``pass_rate`` applies the environment's own traversal test (``env.traversal``: plane
@@ -37,7 +34,7 @@ network and observation as the run it started from): ``ppo.expert_coef`` and
 
 Public API
 ----------
-``ExpertConfig``                        settings (defaults: the run recorded in TRAINING.md)
+``ExpertConfig``                        settings (defaults: the recorded E3, experiments/HISTORY.md)
 ``Case``, ``sample_case(key, nominal, sp, cfg)``   one case (jit/vmap-safe)
 ``gate_cost(x_q, v_q, R, gate_pos, gate_rot, w_vz)``   the per-step cost toward a gate
 ``case_loss(nets, env_cfg, theta, case, key, noise, n_steps, cfg)``  ``(loss, passed)``
@@ -62,10 +59,11 @@ from flax import struct
 
 from aster_jax import dynamics as dyn
 from aster_jax import env as E
-from aster_jax import so3
-from aster_jax import tracks as tr
-from aster_jax import transitions
-from aster_jax.dynamics import DynamicsParams
+from aster_jax import observation as ob
+from aster_jax import rundir, so3
+from aster_jax import sampler as smp
+from aster_jax.config import EnvConfig
+from aster_jax.dynamics import DynamicsParams, SystemState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +83,6 @@ class ExpertConfig:
     w_smooth: float = 0.1  # squared action change
     w_exit: float = 0.0  # the floor and above penalties of the first step out of the workspace, counted again for each step left
     w_next: float = 0.0  # weight of the soft minimum of gate_cost toward the NEXT waypoint over the steps after the pass (0: off)
-    w_time: float = 0.0  # 1/s, added to gate_cost times the time since the case's start: an earlier pass is cheaper (0: off)
     eval_cases: int = 512  # held-out cases of pass_rate (fixed key)
     eval_steps: int = 200  # control steps flown per case in pass_rate
     after_steps: int = 60  # steps both bodies must stay in the workspace after the pass
@@ -108,24 +105,55 @@ class ExpertConfig:
 @struct.dataclass
 class Case:
     params: DynamicsParams  # this case's randomised vehicle
-    problem: transitions.Problem  # start state, the inverted gate (gate_pos, gate_rot)
+    state: SystemState  # the start: at an upright gate, moving, or hovering (an evaluation track's start)
+    gate_pos: jax.Array  # (3,) the inverted gate
+    gate_rot: jax.Array  # (3, 3) its R_T^W
+    prev_pos: jax.Array  # (3,) the upright gate (the start position for a hover case)
     next_pos: jax.Array  # (3,) the waypoint after the gate (the observation's dx_q2)
     next_rot: jax.Array  # (3, 3)
     hover: jax.Array  # () bool: an evaluation track's start (else: at an upright gate, moving)
 
 
-_GATE = transitions.ProblemConfig()
-_HOVER = transitions.ProblemConfig(start="hover")
+START_SPEED = (1.0, 4.0)  # m/s at the upright gate, along its x_T
+START_TILT_DEG = 20.0  # random tilt of the body at the upright gate
 
 
-def sample_case(key: jax.Array, nominal: DynamicsParams, sp: tr.SamplerParams, cfg: ExpertConfig) -> Case:
+def _gate_start(key, params: DynamicsParams, sp: smp.SamplerConfig):
+    """An upright gate from the sampler, the inverted gate after it, and the system at the
+    upright gate (speed ``START_SPEED`` along its x_T, tilted up to ``START_TILT_DEG``,
+    payload hanging below, moving with it)."""
+    k1, k2, k3, k4, k5 = jax.random.split(key, 5)
+    p1, r1 = smp.sample_first_waypoint(k1, dataclasses.replace(sp, p_inverted=0.0))
+    p2, r2 = smp.sample_next_waypoint(k2, p1, dataclasses.replace(sp, p_inverted=1.0))
+    speed = jax.random.uniform(k3, minval=START_SPEED[0], maxval=START_SPEED[1])
+    axis = jax.random.normal(k4, (3,))
+    axis = axis / jnp.linalg.norm(axis)
+    tilt = so3.quat_to_rot(so3.quat_exp(axis * jnp.deg2rad(START_TILT_DEG) * jax.random.uniform(k5)))
+    R = tilt @ r1
+    v = speed * r1[:, 0]
+    state = dyn.make_state(params, p1, x_l=p1 - params.l * R[:, 2], v_q=v, v_l=v, quat=so3.rot_to_quat(R))
+    return state, p2, r2, p1
+
+
+def _hover_start(key, params: DynamicsParams, sp: smp.SamplerConfig, lo, hi):
+    """An inverted first waypoint from the sampler and the system hovering where an
+    evaluation track starts (``env.track_start``: 1 m behind it, facing it)."""
+    p2, r2 = smp.sample_first_waypoint(jax.random.split(key, 5)[1], dataclasses.replace(sp, p_inverted=1.0))
+    state, _ = E.track_start(params, p2, r2, lo, hi)
+    return state, p2, r2, state.x_q
+
+
+def sample_case(key: jax.Array, nominal: DynamicsParams, env_cfg: EnvConfig, cfg: ExpertConfig) -> Case:
     k_pb, k_next, k_kind, k_par = jax.random.split(key, 4)
     params = dyn.randomize(k_par, nominal)
-    gate, hover = transitions.sample_problem(k_pb, params, sp, _GATE), transitions.sample_problem(k_pb, params, sp, _HOVER)
+    sp = env_cfg.sampler
+    lo, hi = jnp.asarray(env_cfg.episode.workspace_lo), jnp.asarray(env_cfg.episode.workspace_hi)
+    gate, hover = _gate_start(k_pb, params, sp), _hover_start(k_pb, params, sp, lo, hi)
     is_hover = jax.random.uniform(k_kind) < cfg.hover_share
-    pb = jax.tree_util.tree_map(lambda g, h: jnp.where(is_hover, h, g), gate, hover)
-    next_pos, next_rot = tr.sample_next_waypoint(k_next, pb.gate_pos, sp)
-    return Case(params=params, problem=pb, next_pos=next_pos, next_rot=next_rot, hover=is_hover)
+    state, gate_pos, gate_rot, prev_pos = jax.tree_util.tree_map(lambda g, h: jnp.where(is_hover, h, g), gate, hover)
+    next_pos, next_rot = smp.sample_next_waypoint(k_next, gate_pos, sp)
+    return Case(params=params, state=state, gate_pos=gate_pos, gate_rot=gate_rot, prev_pos=prev_pos,
+                next_pos=next_pos, next_rot=next_rot, hover=is_hover)
 
 
 def gate_cost(x_q, v_q, R, gate_pos, gate_rot, w_vz: float) -> jax.Array:
@@ -137,37 +165,34 @@ def gate_cost(x_q, v_q, R, gate_pos, gate_rot, w_vz: float) -> jax.Array:
             + jax.nn.relu(1.0 - v_q @ gate_rot[:, 0]) ** 2 + w_vz * jax.nn.relu(-v_q[2]) ** 2)
 
 
-def _observe(env_cfg: E.EnvConfig, sys, params, wp_pos, wp_rot, a_prev) -> jax.Array:
-    zero = jnp.zeros((), jnp.int32)
-    s = E.AsterState(sys=sys, params=params, wp_pos=wp_pos, wp_rot=wp_rot, n_traversed=zero, prev_action=a_prev,
-                     t=zero, t_limit=zero, t_wp=zero, rng=jnp.zeros((2,), jnp.uint32),
-                     is_hdss=jnp.zeros((), bool), clock=zero)
-    return E.observation(env_cfg, s)
+def _observe(env_cfg: EnvConfig, sys, wp_pos, wp_rot, a_prev) -> jax.Array:
+    q = ob.Quantities(x_q=sys.x_q, v_q=sys.v_q, R_B=so3.quat_to_rot(sys.quat), x_l=sys.x_l, v_l=sys.v_l,
+                        wp_pos=wp_pos, wp_rot=wp_rot, a_prev=a_prev, z_floor=env_cfg.episode.workspace_lo[2])
+    return ob.observe(env_cfg.obs, q)
 
 
-def case_loss(nets, env_cfg: E.EnvConfig, theta, case: Case, key: jax.Array, noise: float, n_steps: int,
+def case_loss(nets, env_cfg: EnvConfig, theta, case: Case, key: jax.Array, noise: float, n_steps: int,
               cfg: ExpertConfig) -> tuple[jax.Array, jax.Array]:
     """Fly ``case`` for ``n_steps`` with the policy weights ``theta`` (flax params of
     ``nets.policy_module``). Returns ``(loss, passed)``: the module docstring's loss and
     whether the env's traversal test held and both bodies stayed in the workspace for
     ``after_steps`` after it. After the pass the observation moves on to the next waypoint."""
-    pb = case.problem
-    before = (jnp.stack([pb.gate_pos, case.next_pos]), jnp.stack([pb.gate_rot, case.next_rot]))
+    before = (jnp.stack([case.gate_pos, case.next_pos]), jnp.stack([case.gate_rot, case.next_rot]))
     after = (jnp.stack([case.next_pos, case.next_pos]), jnp.stack([case.next_rot, case.next_rot]))
-    lo, hi = jnp.asarray(env_cfg.workspace_lo), jnp.asarray(env_cfg.workspace_hi)
+    lo, hi = jnp.asarray(env_cfg.episode.workspace_lo), jnp.asarray(env_cfg.episode.workspace_hi)
 
     def step(carry, k):
         s, a_prev, passed = carry
         wp_pos = jnp.where(passed, after[0], before[0])
         wp_rot = jnp.where(passed, after[1], before[1])
-        obs = _observe(env_cfg, s, case.params, wp_pos, wp_rot, a_prev)
+        obs = _observe(env_cfg, s, wp_pos, wp_rot, a_prev)
         mean = nets.policy_module.apply(theta, obs)[: a_prev.shape[0]]
         a = jnp.tanh(mean + noise * jax.random.normal(k, mean.shape))
         s1 = dyn.step(case.params, s, a)
         R = so3.quat_to_rot(s1.quat)
-        trav, _, _ = E.traversal(env_cfg, s.x_q, s1.x_q, R, pb.gate_pos, pb.gate_rot)
+        trav, _, _ = E.traversal(env_cfg, s.x_q, s1.x_q, R, case.gate_pos, case.gate_rot)
         trav = jax.lax.stop_gradient(trav & ~passed)
-        cost = gate_cost(s1.x_q, s1.v_q, R, pb.gate_pos, pb.gate_rot, cfg.w_vz)
+        cost = gate_cost(s1.x_q, s1.v_q, R, case.gate_pos, case.gate_rot, cfg.w_vz)
         cost_next = gate_cost(s1.x_q, s1.v_q, R, case.next_pos, case.next_rot, cfg.w_vz)
         floor = jax.nn.relu(0.35 - s1.x_q[2]) ** 2 + jax.nn.relu(0.25 - s1.x_l[2]) ** 2
         above = jax.nn.relu(R[:, 2] @ (s1.x_l - s1.x_q)) ** 2
@@ -176,13 +201,11 @@ def case_loss(nets, env_cfg: E.EnvConfig, theta, case: Case, key: jax.Array, noi
                | ~jnp.all(jnp.isfinite(s1.x_q)))
         return (s1, a, passed | trav), (cost, floor, above, smooth, trav, out, cost_next, passed)
 
-    carry0 = (pb.state, dyn.hover_action(case.params), jnp.zeros((), bool))
+    carry0 = (case.state, dyn.hover_action(case.params), jnp.zeros((), bool))
     _, (cost, floor, above, smooth, trav, out, cost_next, post) = jax.lax.scan(step, carry0,
                                                                               jax.random.split(key, n_steps))
     alive = jax.lax.stop_gradient((jnp.cumsum(out) - out) == 0)  # up to and including the first exit
     cost = jnp.where(alive, jnp.nan_to_num(cost, nan=1e3, posinf=1e3), 1e3)
-    if cfg.w_time:  # s since the start at the end of each step
-        cost = cost + cfg.w_time * env_cfg.dt * jnp.arange(1, n_steps + 1, dtype=cost.dtype)
     loss = (-jax.nn.logsumexp(-cost) + jnp.sum(alive * (cfg.w_floor * floor + cfg.w_above * above
                                                          + cfg.w_smooth * smooth)))
     if cfg.w_exit:  # the first exit step's penalties, once more per step left
@@ -199,21 +222,20 @@ def case_loss(nets, env_cfg: E.EnvConfig, theta, case: Case, key: jax.Array, noi
     return jnp.nan_to_num(loss, nan=1e4, posinf=1e4), passed
 
 
-def _batch(nets, env_cfg, nominal, sp, cfg, theta, keys, noise, n_steps):
+def _batch(nets, env_cfg, nominal, cfg, theta, keys, noise, n_steps):
     def one(k):
-        case = sample_case(k, nominal, sp, cfg)
+        case = sample_case(k, nominal, env_cfg, cfg)
         loss, passed = case_loss(nets, env_cfg, theta, case, jax.random.fold_in(k, 7), noise, n_steps, cfg)
         return jnp.minimum(loss, 1e4), passed, case.hover
 
     return jax.vmap(one)(keys)
 
 
-def pass_rate(nets, env_cfg: E.EnvConfig, theta, keys: jax.Array, cfg: ExpertConfig) -> dict:
+def pass_rate(nets, env_cfg: EnvConfig, theta, keys: jax.Array, cfg: ExpertConfig) -> dict:
     """Deterministic flights of the cases drawn from ``keys``: the passed share of the gate
     cases and of the hover cases (``case_loss``'s test, ``eval_steps`` long)."""
     nominal = env_cfg.dynamics_params()
-    sp = tr.SamplerParams.from_config(env_cfg)
-    _, passed, hover = jax.device_get(_batch(nets, env_cfg, nominal, sp, cfg, theta, keys, 0.0, cfg.eval_steps))
+    _, passed, hover = jax.device_get(_batch(nets, env_cfg, nominal, cfg, theta, keys, 0.0, cfg.eval_steps))
     return _shares(passed, hover)
 
 
@@ -234,22 +256,21 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     the policy only when its report beats every earlier one (``held_out_share``; the start,
     iteration 0, counts; ties keep the earlier), and ``expert.json`` names it as
     ``best_iteration``. Returns the report of the saved policy (the last one, or the best)."""
-    from aster_jax import evaluate, train
     from aster_jax.networks import make_networks
+    from aster_jax.train import _Interrupts
 
-    loaded, env_cfg, run_dir = evaluate.load_eval_policy(policy)
+    saved_policy = rundir.open_policy(policy)
+    loaded, env_cfg = saved_policy.policy, saved_policy.env_config
     nets = make_networks(loaded.network)
     nominal = env_cfg.dynamics_params()
-    sp = tr.SamplerParams.from_config(env_cfg)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg_file = evaluate._find_run_config(Path(policy).absolute())
-    if cfg_file is not None:
-        shutil.copyfile(cfg_file, out / "config.json")
+    if (saved_policy.run_dir / "config.json").is_file():
+        shutil.copyfile(saved_policy.run_dir / "config.json", out / "config.json")
     opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
 
     def loss_fn(theta, keys):
-        loss, passed, _ = _batch(nets, env_cfg, nominal, sp, cfg, theta, keys, cfg.noise, cfg.horizon_steps)
+        loss, passed, _ = _batch(nets, env_cfg, nominal, cfg, theta, keys, cfg.noise, cfg.horizon_steps)
         return jnp.mean(loss), jnp.mean(passed)
 
     @jax.jit
@@ -260,7 +281,7 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
         return optax.apply_updates(theta, updates), opt_state, loss, passed
 
     eval_keys = jax.random.split(jax.random.PRNGKey(12345), cfg.eval_cases)
-    evaluate_jit = jax.jit(lambda th: _batch(nets, env_cfg, nominal, sp, cfg, th, eval_keys, 0.0, cfg.eval_steps))
+    evaluate_jit = jax.jit(lambda th: _batch(nets, env_cfg, nominal, cfg, th, eval_keys, 0.0, cfg.eval_steps))
 
     def report(theta, it, seconds):
         _, passed, hover = jax.device_get(evaluate_jit(theta))
@@ -272,7 +293,7 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
 
     saved = {"report": None}  # the report of the policy in out/policy
 
-    interrupts = train._Interrupts()  # SIGTERM, SIGINT -> KeyboardInterrupt, held while saving, as in train
+    interrupts = _Interrupts()  # SIGTERM, SIGINT -> KeyboardInterrupt, held while saving, as in train
 
     def save(theta, reports):
         with interrupts.held():
@@ -282,7 +303,7 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
         r = reports[-1]
         if cfg.keep == "last" or (not r.get("interrupted") and (
                 saved["report"] is None or held_out_share(r) > held_out_share(saved["report"]))):
-            train.save_policy(out / "policy", loaded.network, loaded.params.replace(policy=theta))
+            rundir.save_policy(out / "policy", loaded.network, loaded.params.replace(policy=theta))
             if not r.get("interrupted"):
                 saved["report"] = r
         meta = {"start_policy": str(policy), "config": dataclasses.asdict(cfg), "reports": reports}
@@ -318,37 +339,3 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     if not np.isfinite(float(loss)):
         raise FloatingPointError("expert training diverged (non-finite loss)")
     return saved["report"]
-
-
-# ============================================================================ command line
-def add_expert_arguments(p) -> None:
-    p.add_argument("policy", help="the starting policy: a run directory, its policy/ folder or a checkpoint")
-    p.add_argument("--out", required=True, help="folder of the expert (policy/, config.json, expert.json)")
-    for f in dataclasses.fields(ExpertConfig):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
-                       help=f"(default {f.default})")
-    p.add_argument("--no-progress", action="store_true", help="no report lines")
-
-
-def run_expert(args) -> int:
-    import sys
-
-    from aster_jax import evaluate, train
-
-    try:
-        cfg = ExpertConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(ExpertConfig)})
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    train.enable_compilation_cache()
-    try:
-        last = train_expert(args.policy, args.out, cfg, progress=not args.no_progress)
-    except evaluate.EvalError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"interrupted; the expert so far is in {args.out}", file=sys.stderr)
-        return 130
-    print(f"expert: {Path(args.out) / 'policy'} (iteration {last['iteration']})  passed: gate cases {last['pass_gate']:.1%}, "
-          f"hover cases {last['pass_hover']:.1%}")
-    return 0

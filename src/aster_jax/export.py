@@ -1,9 +1,8 @@
 """Deployment: convert a trained policy to torch for the flight computer (paper: LibTorch, 100 Hz).
 
 Owns the converter (flax ``Dense`` -> ``torch.nn.Linear``, ``weight = kernel.T``), the torch
-module ``TorchPolicy``, the exported files and the ``aster-jax export`` subcommand's pieces
-(``add_export_arguments``, ``run_export``). It must not train, step the environment or
-change a checkpoint. torch is imported lazily: the package imports without it
+module ``TorchPolicy`` and the exported files (``export_policy``, what ``aster-jax export``
+runs). It must not train, step the environment or change a checkpoint. torch is imported lazily: the package imports without it
 (``pip install 'aster-jax[export]'``).
 
 ``export_policy(POLICY, DIR)`` writes::
@@ -25,85 +24,62 @@ normalised action ``tanh(mean) (..., 4)`` in ``[-1, 1]``. The observation scalin
 ``[T_cmd (N), omega_cmd (3, rad/s, body)]``. A wrong-size observation raises ``ValueError``
 (``torch.jit.Error`` from the TorchScript file, ``torch::jit::JITException`` in C++).
 
-``OBSERVATION_LAYOUT`` restates ``env.py``'s observation (a test rebuilds the env's observation
-from its state with it). Scaling and action limits come from the run's recorded env config,
-else from the paper's values (``K_Q``, ``K_V``, ``K_L``, ``DynamicsParams.nominal()``).
+The sidecar's observation layout is ``observation.layout`` of the run's ``env.obs``, the
+same blocks the env builds its observation from (a test rebuilds the env's observation from
+the sidecar). Scaling and action limits come from the run's recorded env config, else from
+the paper's values (``ObservationConfig()``, ``DynamicsParams.nominal()``).
 Errors: ``ExportError`` and its kinds ``NotAPolicyError``, ``IncompatibleCheckpointError``,
-``MissingDependencyError``; ``run_export`` prints them as one line and returns 2.
+``MissingDependencyError``; the CLI prints them as one line and exits 2.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
-import hashlib
 import json
 import platform
 import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Optional
 
 import numpy as np
+
+from aster_jax import observation as ob
+from aster_jax import rundir
+from aster_jax.config import EnvConfig
+from aster_jax.observation import ObservationConfig
 
 FORMAT_VERSION = 1  # of the exported files
 CHECKPOINT_FORMATS = (1,)  # checkpoint formats this version reads (``versions.json: format``)
 PARITY_TOLERANCE = 1e-5  # max |torch - jax| accepted by the export's own check
 OBSERVATION_SIZE, ACTION_SIZE = 37, 4
-K_Q = (4.0, 4.0, 3.0)  # m     (paper Table I)
-K_V = (5.0, 5.0, 5.0)  # m/s
-K_L = (0.5, 0.5, 0.5)  # m
-
-# (name, size, frame, unit, scale key, definition). Order = observation order (SPEC §5).
-_VEC = "row-major: [M00, M01, M02, M10, M11, M12, M20, M21, M22], M[i][j] = row i, column j"
-OBSERVATION_LAYOUT: tuple[tuple[str, int, str, str, str | None, str], ...] = (
-    ("dx_q1", 3, "W", "m", "k_q", "x_wp1 - x_q: quadrotor to the next waypoint"),
-    ("dx_q2", 3, "W", "m", "k_q", "x_wp2 - x_q: quadrotor to the waypoint after it"),
-    ("v_q", 3, "W", "m/s", "k_v", "quadrotor velocity"),
-    ("R_B^T", 9, "T<-B", "1", None, "vec((R_T^W)^T R_B^W), " + _VEC),
-    ("x_l^B", 3, "B", "m", "k_l", "R_B^W^T (x_l - x_q): payload relative to the quadrotor, body frame"),
-    ("v_l", 3, "W", "m/s", "k_v", "payload velocity"),
-    ("R_T^W", 9, "W<-T", "1", None, "vec(R_T^W) of the next waypoint, " + _VEC),
-    ("a_prev", 4, "-", "1", None, "the normalised action sent at the previous control step"),
-)
+K_Q, K_V, K_L = ObservationConfig().k_q, ObservationConfig().k_v, ObservationConfig().k_l  # paper Table I
 
 
-_HEADING = ("H = rot_z(psi): the world frame turned about z_W to the heading psi of the next waypoint's "
-            "x_T (its horizontal part), env.obs_frame = 'heading'")
+def observation_layout(obs: ObservationConfig = ObservationConfig()) -> tuple:
+    """The sidecar's layout of ``obs``: ``(name, size, frame, unit, scale key, definition)``
+    per block, in order (``observation.layout``; world blocks in ``H`` with the heading frame)."""
+    return tuple((b.name, b.size, d.frame, b.unit, b.scale, d.definition)
+                 for b, d in ((b, b.described(obs.frame)) for b in ob.layout(obs)))
 
 
-# The 38th value of a run with ``env.obs_height`` (not in the paper).
-HEIGHT_ENTRY = ("h_q", 1, "W", "m", "k_z",
-                "z_q - workspace_lo[2]: quadrotor height above the workspace floor (env.obs_height; "
-                "k_z = k_q[2])")
+def observation_scale(input_units: str = "physical", obs: ObservationConfig = ObservationConfig()) -> np.ndarray:
+    """``(size,)`` divisor from the module input to the env's observation: the block's ``k``
+    (1 for rotations and ``a_prev``) with ``physical`` inputs, all ones with ``scaled`` ones."""
+    if input_units not in ("physical", "scaled"):
+        raise ExportError(f"input_units must be 'physical' or 'scaled', got {input_units!r}")
+    scale = ob.scales(obs)
+    return scale if input_units == "physical" else np.ones_like(scale)
 
 
-# The 9 values of a run with ``env.obs_next_rot`` (not in the paper), last.
-NEXT_ROT_ENTRY = ("R_T2^W", 9, "W<-T2", "1", None,
-                  "vec(R_T2^W) of the waypoint after the next (env.obs_next_rot), " + _VEC)
-
-
-def observation_layout(obs_frame: str = "world", obs_height: bool = False, obs_next_rot: bool = False) -> tuple:
-    """``OBSERVATION_LAYOUT`` for a run's ``env.obs_frame``: ``"world"`` as is; ``"heading"``
-    with the world vectors and R_T^W expressed in the heading frame ``H`` (``env.heading_frame``);
-    with ``obs_height``, ``HEIGHT_ENTRY`` appended (in ``W`` with either frame: a turn about
-    z_W leaves a height unchanged); with ``obs_next_rot``, then ``NEXT_ROT_ENTRY`` (in ``H``
-    too with the heading frame)."""
-    if obs_frame not in ("world", "heading"):
-        raise IncompatibleCheckpointError(f"the run's env.obs_frame {obs_frame!r} is not understood")
-    entries = OBSERVATION_LAYOUT + ((HEIGHT_ENTRY,) if obs_height else ()) + ((NEXT_ROT_ENTRY,) if obs_next_rot else ())
-    if obs_frame == "world":
-        return entries
-    out = []
-    for name, size, frame, unit, key, definition in entries:
-        if frame == "W" and size > 1:  # a height (size 1) is the same in W and H
-            frame, definition = "H", f"H^T ({definition}); {_HEADING}"
-        elif frame.startswith("W<-"):
-            frame, definition = "H" + frame[1:], f"H^T {name} ({definition}); {_HEADING}"
-        out.append((name, size, frame, unit, key, definition))
-    return tuple(out)
+def _obs_config_of_size(size: int) -> Optional[ObservationConfig]:
+    """The default observation with ``size`` values (37, or 38 with the height), if any."""
+    for cfg in (ObservationConfig(), ObservationConfig(height=True)):
+        if cfg.size == size:
+            return cfg
+    return None
 
 
 class ExportError(Exception):
@@ -146,7 +122,7 @@ def _torch_policy_class():
         (input map), ``t_max`` (N) and ``omega_max`` (rad/s) for ``command``.
         """
 
-        def __init__(self, observation_size: int = OBSERVATION_SIZE, action_size: int = ACTION_SIZE,
+        def __init__(self, observation_size: int = 37, action_size: int = ACTION_SIZE,
                      hidden_sizes=(128, 128), activation: str = "tanh"):
             super().__init__()
             if activation not in activations:
@@ -187,33 +163,13 @@ def __getattr__(name: str):  # ``export.TorchPolicy`` without importing torch at
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def _layout_size(obs_height: bool, obs_next_rot: bool) -> int:
-    """The number of values of ``observation_layout(..., obs_height, obs_next_rot)``."""
-    return sum(size for _, size, *_ in observation_layout("world", obs_height, obs_next_rot))
-
-
-def observation_scale(input_units: str = "physical", k_q=K_Q, k_v=K_V, k_l=K_L,
-                      obs_height: bool = False, obs_next_rot: bool = False) -> np.ndarray:
-    """(37,) divisor from the module input to the env's observation: k for each entry
-    (1 for rotations and ``a_prev``) with ``physical`` inputs, all ones with ``scaled`` ones;
-    one more with ``obs_height`` (``k_z = k_q[2]`` for the height), 9 ones more with
-    ``obs_next_rot``."""
-    if input_units not in ("physical", "scaled"):
-        raise ExportError(f"input_units must be 'physical' or 'scaled', got {input_units!r}")
-    ks = {"k_q": k_q, "k_v": k_v, "k_l": k_l, "k_z": (k_q[2],)}
-    parts = [np.asarray(ks[key], np.float32) if key else np.ones(size, np.float32)
-             for _, size, _, _, key, _ in observation_layout("world", obs_height, obs_next_rot)]
-    scale = np.concatenate(parts)
-    return scale if input_units == "physical" else np.ones_like(scale)
-
-
 def torch_policy(network, params, *, obs_scale=None, t_max: float | None = None, omega_max=None):
     """Build a ``TorchPolicy`` from a ``NetworkConfig`` and ``PolicyParams`` (flax).
 
     ``obs_scale (obs_size,)``: module input = ``obs_scale *`` the env's observation (default:
-    ``observation_scale("physical", ...)`` for 37, 38, 46 or 47 observations (the height
-    and/or the next gate's frame appended), else ones). ``t_max`` (N) and
-    ``omega_max`` (rad/s) for ``command``: default ``DynamicsParams.nominal()``."""
+    ``observation_scale("physical")`` of the paper's scaling for 37 or 38 observations, else
+    ones). ``t_max`` (N) and ``omega_max`` (rad/s) for ``command``: default
+    ``DynamicsParams.nominal()``."""
     torch = _import_torch()
     from aster_jax.dynamics import DynamicsParams
 
@@ -223,11 +179,9 @@ def torch_policy(network, params, *, obs_scale=None, t_max: float | None = None,
     layers = params.policy["params"]
     module = _torch_policy_class()(network.observation_size, network.action_size, network.hidden_sizes,
                                    network.activation)
-    if obs_scale is None:  # the layout is known from the size (37, 38, 46 or 47)
-        flags = [(h, r) for h in (False, True) for r in (False, True)
-                 if _layout_size(h, r) == network.observation_size]
-        obs_scale = observation_scale("physical", K_Q, K_V, K_L, *flags[0]) if flags else \
-            np.ones(network.observation_size, np.float32)
+    if obs_scale is None:  # the layout is known from the size (37 or 38)
+        known = _obs_config_of_size(network.observation_size)
+        obs_scale = observation_scale("physical", known) if known else np.ones(network.observation_size, np.float32)
     k = np.asarray(obs_scale, np.float32)
     if network.normalize_observations:
         mean = np.asarray(params.obs_stats.mean, np.float32)
@@ -276,82 +230,7 @@ def _load_state_dict(path: Path, net: dict):
 
 
 # ============================================================================ source checkpoints
-@dataclasses.dataclass(frozen=True)
-class SourceCheckpoint:
-    """A policy checkpoint as found on disk."""
-
-    path: Path  # the folder holding the policy (RUN/policy or RUN/checkpoints/N)
-    kind: str  # "policy" (network.json + params) or "checkpoint" (orbax meta + policy)
-    policy: Any  # aster_jax.train.Policy (network + params, callable: obs -> action)
-    sha256: str  # of the folder, see ``tree_sha256``
-    versions: dict | None  # what the checkpoint records about its writer (None: nothing)
-    run_config: dict | None  # the run's resolved TrainConfig (config.json / meta), if found
-    meta: dict | None  # orbax ``meta`` of a checkpoint (iteration, env steps), else None
-
-
-def tree_sha256(folder) -> str:
-    """sha256 of a folder, reproducible in a shell as
-    ``cd DIR && find . -type f -printf '%P\\n' | LC_ALL=C sort | xargs sha256sum | sha256sum``."""
-    folder = Path(folder)
-    names = sorted((p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()),
-                   key=lambda name: name.encode())  # byte order, as LC_ALL=C sort
-    manifest = "".join(f"{_file_sha256(folder / name)}  {name}\n" for name in names)
-    return hashlib.sha256(manifest.encode()).hexdigest()
-
-
-def _file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _resolve(path: Path) -> tuple[Path, str]:
-    """Same resolution as ``train.load_policy``: run dir -> policy/ or latest checkpoint."""
-    hint = "expected a run directory, its policy/ folder or RUN/checkpoints/N"
-    if not path.exists():
-        raise NotAPolicyError(f"{path}: no such file or directory")
-    if not path.is_dir():
-        raise NotAPolicyError(f"{path} is a file, not a policy checkpoint ({hint})")
-    if (path / "policy" / "network.json").exists():
-        path = path / "policy"
-    elif (path / "checkpoints").is_dir() and not (path / "network.json").exists():
-        steps = sorted(int(p.name) for p in (path / "checkpoints").iterdir() if p.name.isdigit() and p.is_dir())
-        if not steps:
-            raise NotAPolicyError(f"{path}: a run directory without a policy or a checkpoint")
-        path = path / "checkpoints" / str(steps[-1])
-    if (path / "network.json").exists() and (path / "params").is_dir():
-        return path, "policy"
-    if (path / "meta").is_dir() and (path / "policy").is_dir():
-        return path, "checkpoint"
-    raise NotAPolicyError(f"{path} is not a policy checkpoint ({hint})")
-
-
-def _read_json(path: Path) -> dict | None:
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise IncompatibleCheckpointError(f"{path}: unreadable JSON") from None
-    return data if isinstance(data, dict) else None
-
-
-def _read_records(path: Path, kind: str) -> tuple[dict | None, dict | None, dict | None]:
-    """``(versions, run_config, meta)`` recorded with a checkpoint. Versions: ``versions.json``
-    in the folder, else ``versions`` in the checkpoint's meta or the run's config.json."""
-    meta = _read_json(path / "meta" / "metadata") if kind == "checkpoint" else None
-    run_dir = path.parent.parent if kind == "checkpoint" else path.parent
-    run_config = (meta or {}).get("config") or _read_json(run_dir / "config.json")
-    versions = _read_json(path / "versions.json")
-    for record in (meta, run_config):
-        if versions is None and isinstance((record or {}).get("versions"), dict):
-            versions = record["versions"]
-    return versions, run_config, meta
-
-
-def _check_versions(path: Path, versions: dict | None) -> None:
+def _check_versions(path: Path, versions: Optional[dict]) -> None:
     if versions is None:
         return
     fmt = versions.get("format")
@@ -363,47 +242,30 @@ def _check_versions(path: Path, versions: dict | None) -> None:
             f"is not readable by aster-jax {__version__} (reads format {', '.join(map(str, CHECKPOINT_FORMATS))})")
 
 
-def load_checkpoint(path) -> SourceCheckpoint:
-    """A run directory, its ``policy/`` folder or ``RUN/checkpoints/N`` -> ``SourceCheckpoint``.
+def load_checkpoint(path) -> rundir.SavedPolicy:
+    """A run directory, its ``policy/`` folder or ``RUN/checkpoints/N`` -> ``rundir.SavedPolicy``.
     Raises ``NotAPolicyError`` / ``IncompatibleCheckpointError``."""
-    from aster_jax import train
-
-    folder, kind = _resolve(Path(path).absolute())
-    versions, run_config, meta = _read_records(folder, kind)
-    _check_versions(folder, versions)
     try:
-        policy = train.load_policy(folder)
-    except train.TrainError as e:
+        folder, _ = rundir.locate(path)
+        _check_versions(folder, rundir.open_versions(folder))
+        return rundir.open_policy(folder)
+    except rundir.NotAPolicyError as e:
+        raise NotAPolicyError(str(e)) from None
+    except rundir.RunError as e:
         raise IncompatibleCheckpointError(f"{e} (corrupt, or written by another aster-jax version)") from None
-    return SourceCheckpoint(folder, kind, policy, tree_sha256(folder), versions, run_config, meta)
 
 
-def task_constants(run_config: dict | None) -> dict:
+def task_constants(env: Optional[EnvConfig]) -> dict:
     """Observation scaling, action limits and control rate the policy was trained with: the
-    run's ``env`` config (``k_q``, ``k_v``, ``k_l``, ``dynamics`` overrides of
-    ``DynamicsParams.nominal()``) where the run recorded one, else the paper's values."""
-    from aster_jax.dynamics import DynamicsParams
-
-    run_config = run_config or {}
-    if run_config.get("task", "aster") != "aster":
-        raise NotAPolicyError(f"a policy for the task {run_config['task']!r}, not the ASTER flight policy")
-    env = run_config.get("env") or {}
-    dyn = dict(env.get("dynamics") or {})
-    try:
-        params = DynamicsParams.nominal(**dyn)
-    except (ValueError, TypeError) as e:
-        raise IncompatibleCheckpointError(f"the run's env.dynamics {dyn} is not understood: {e}") from None
-    if env.get("obs_rates"):
-        raise IncompatibleCheckpointError("the run observes its body rates (env.obs_rates), which the exporter "
-                                          "does not lay out yet; export a policy trained without it")
-    vec = lambda name, default: tuple(float(v) for v in env.get(name, default))  # noqa: E731
-    k_q = vec("k_q", K_Q)
-    return {"k_q": k_q, "k_z": (k_q[2],), "k_v": vec("k_v", K_V), "k_l": vec("k_l", K_L),
+    run's env config where the run recorded one, else the paper's values."""
+    recorded = env is not None
+    env = env if recorded else EnvConfig()
+    params = env.dynamics_params()
+    return {"obs": env.obs, "k_q": env.obs.k_q, "k_z": (env.obs.k_q[2],), "k_v": env.obs.k_v, "k_l": env.obs.k_l,
             "T_max": float(params.T_max), "omega_max": [float(v) for v in params.omega_max],
-            "rate_hz": 1.0 / float(params.dt), "obs_frame": str(env.get("obs_frame", "world")),
-            "obs_height": bool(env.get("obs_height", False)), "obs_next_rot": bool(env.get("obs_next_rot", False)),
-            "from": "the run's config (env.k_q, env.k_v, env.k_l, env.dynamics over DynamicsParams.nominal())"
-                    if env else "defaults: paper Table I, DynamicsParams.nominal() (the run recorded no env config)"}
+            "rate_hz": 1.0 / float(params.dt), "obs_frame": env.obs.frame, "obs_height": env.obs.height,
+            "from": "the run's config (env.obs.k_q, k_v, k_l, env.dynamics over DynamicsParams.nominal())"
+                    if recorded else "defaults: paper Table I, DynamicsParams.nominal() (the run recorded no env config)"}
 
 
 # ============================================================================ check observations
@@ -428,23 +290,19 @@ def _small_rotations(rng: np.random.Generator, n: int, max_angle: float) -> np.n
     return np.eye(3) + np.sin(angle) * hat + (1.0 - np.cos(angle)) * hat @ hat
 
 
-def sample_observations(n: int, seed: int = 0, obs_height: bool = False, obs_next_rot: bool = False) -> np.ndarray:
+def sample_observations(n: int, seed: int = 0, obs_height: bool = False) -> np.ndarray:
     """``(n, 37)`` env-scaled observations for parity checks: half uniform random (scaled
     vectors in [-2, 2], random rotations, actions in [-1, 1]), half structured (hover below
     and in front of upright and inverted gates, payload on the cable sphere, saturated actions,
     large values). ``(n, 38)`` with ``obs_height``: the 37 and a height in [0, 8] m / k_z
-    (the same 37 as without it); with ``obs_next_rot``, 9 values more: random rotations (the
-    same values before them as without it)."""
-    if obs_next_rot:
-        rot = _random_rotations(np.random.default_rng([seed, 47]), n).reshape(n, 9).astype(np.float32)
-        return np.concatenate([sample_observations(n, seed, obs_height), rot], axis=1)
+    (the same 37 as without it)."""
     if obs_height:
         h = np.random.default_rng([seed, 38]).uniform(0.0, 8.0, (n, 1)) / K_Q[2]
         return np.concatenate([sample_observations(n, seed), h.astype(np.float32)], axis=1)
     rng = np.random.default_rng(seed)
     n_rand = n // 2
     n_struct = n - n_rand
-    obs = np.empty((n, OBSERVATION_SIZE), np.float32)
+    obs = np.empty((n, 37), np.float32)
     u = lambda m, k, a=2.0: rng.uniform(-a, a, size=(m, k))  # noqa: E731
     obs[:n_rand] = np.concatenate([u(n_rand, 3), u(n_rand, 3), u(n_rand, 3),
                                    _random_rotations(rng, n_rand).reshape(n_rand, 9), u(n_rand, 3), u(n_rand, 3),
@@ -472,7 +330,7 @@ def sample_observations(n: int, seed: int = 0, obs_height: bool = False, obs_nex
     struct = np.concatenate([d1 / k_q, d2 / k_q, v_q / k_v, r_bt.reshape(m, 9), x_lb / k_l, v_l / k_v,
                              r_t.reshape(m, 9), a_prev], axis=1)
     struct[: min(m, 8)] = 0.0  # all zeros
-    struct[8: min(m, 16), :] = rng.choice([-10.0, 10.0], size=(min(m, 16) - min(m, 8), OBSERVATION_SIZE))
+    struct[8: min(m, 16), :] = rng.choice([-10.0, 10.0], size=(min(m, 16) - min(m, 8), 37))
     obs[n_rand:] = struct
     return obs
 
@@ -525,12 +383,11 @@ def _versions() -> dict:
     return out
 
 
-def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, files: dict) -> dict:
+def _sidecar(source: rundir.SavedPolicy, input_units: str, consts: dict, module, files: dict) -> dict:
     net = source.policy.network
-    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"],
-                              consts["obs_next_rot"])
+    scale = observation_scale(input_units, consts["obs"])
     layout, start = [], 0
-    entries = observation_layout(consts["obs_frame"], consts["obs_height"], consts["obs_next_rot"])
+    entries = observation_layout(consts["obs"])
     for name, size, frame, unit, key, definition in entries:
         k = consts.get(key) if key else None
         layout.append({"name": name, "index": [start, start + size], "size": size, "frame": frame,
@@ -554,7 +411,7 @@ def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, f
                     "normalize_observations": net.normalize_observations},
         "observation": {
             "size": net.observation_size, "dtype": "float32", "input_units": input_units,
-            "layout": layout, "vec_order": _VEC,
+            "layout": layout, "vec_order": ob.VEC_ORDER,
             "scaling": {"k_q_m": list(consts["k_q"]), "k_v_m_s": list(consts["k_v"]),
                         "k_l_m": list(consts["k_l"]), "from": consts["from"],
                         "env_observation": "dx_q/k_q, v/k_v, x_l^B/k_l (rotations and a_prev unscaled)"
@@ -578,7 +435,7 @@ def _sidecar(source: SourceCheckpoint, input_units: str, consts: dict, module, f
         "control": {"rate_hz": consts["rate_hz"], "dt_s": 1.0 / consts["rate_hz"],
                     "loop": "each step: build obs from the state estimate and the previous action, "
                             "action = forward(obs), send command(action) to the rate controller"},
-        "source": {"path": str(source.path), "kind": source.kind, "sha256": source.sha256,
+        "source": {"path": str(source.folder), "kind": source.kind, "sha256": source.sha256(),
                    "iteration": (source.meta or {}).get("iteration"), "env_steps": (source.meta or {}).get("env_steps"),
                    "sha256_method": "cd DIR && find . -type f -printf '%P\\n' | LC_ALL=C sort | xargs sha256sum "
                                     "| sha256sum",
@@ -610,19 +467,21 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
         raise ExportError(f"check_samples must be positive, got {check_samples}")
     observation_scale(input_units)  # validates
     source = load_checkpoint(policy_path)
-    consts = task_constants(source.run_config)
+    consts = task_constants(source.config.env if source.config is not None else None)
     net = source.policy.network
-    n_obs = _layout_size(consts["obs_height"], consts["obs_next_rot"])
+    n_obs = consts["obs"].size
     if (net.observation_size, net.action_size) != (n_obs, ACTION_SIZE):
-        raise NotAPolicyError(f"{source.path}: a policy for {net.observation_size} observations and "
+        raise NotAPolicyError(f"{source.folder}: a policy for {net.observation_size} observations and "
                               f"{net.action_size} actions, not the ASTER flight policy ({n_obs} -> 4) "
                               f"of its run's env config")
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ExportError(f"--out {out_dir} is a file")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    scale = observation_scale(input_units, consts["k_q"], consts["k_v"], consts["k_l"], consts["obs_height"],
-                              consts["obs_next_rot"])
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ExportError(f"--out {out_dir}: cannot create the folder ({e.strerror or e})") from None
+    scale = observation_scale(input_units, consts["obs"])
     module = torch_policy(net, source.policy.params, obs_scale=scale, t_max=consts["T_max"],
                           omega_max=consts["omega_max"])
 
@@ -637,7 +496,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
         scripted.save(str(out_dir / files["torchscript"]), _extra_files={"aster_policy.json": json.dumps(sidecar)})
 
     # Parity on check observations, with the files as written (reloaded).
-    env_obs = sample_observations(check_samples, seed, consts["obs_height"], consts["obs_next_rot"])
+    env_obs = sample_observations(check_samples, seed, consts["obs_height"])
     inputs = (env_obs * scale).astype(np.float32)
     jax_actions = np.asarray(source.policy(env_obs), np.float32)
     with torch.no_grad():
@@ -652,7 +511,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
     sidecar["parity"] = {"samples": check_samples, "tolerance": PARITY_TOLERANCE,
                          "max_abs_err": errs, "check_files": "float32 little-endian row-major, "
                          f"[{check_samples}, {n_obs}] module inputs and [{check_samples}, 4] JAX actions"}
-    sidecar["sha256"] = {role: _file_sha256(out_dir / name) for role, name in files.items()
+    sidecar["sha256"] = {role: rundir.file_sha256(out_dir / name) for role, name in files.items()
                          if name and role != "sidecar"}
     (out_dir / files["sidecar"]).write_text(json.dumps(sidecar, indent=2) + "\n")
     bad = {k: v for k, v in errs.items() if not v <= PARITY_TOLERANCE}
@@ -679,46 +538,3 @@ def _export_onnx(module, path: Path, inputs: np.ndarray, jax_actions: np.ndarray
         return float("nan")  # written, not checked (no onnxruntime)
     sess = onnxruntime.InferenceSession(str(path))
     return _max_err(sess.run(None, {"obs": inputs})[0], jax_actions)
-
-
-# ============================================================================ CLI pieces
-def add_export_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``aster-jax export`` (registered by ``cli.py``)."""
-    p.add_argument("policy", metavar="POLICY",
-                   help="run directory, its policy/ folder, or RUN/checkpoints/N")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    p.add_argument("--input-units", choices=["physical", "scaled"], default="physical",
-                   help="module input: physical units (m, m/s; the k_q/k_v/k_l scaling is folded in, "
-                        "default) or the env's scaled observation")
-    p.add_argument("--check-samples", type=int, default=2000,
-                   help="observations for the parity check and the C++ check files (default 2000)")
-    p.add_argument("--onnx", action="store_true", help="also write policy.onnx (needs the onnx package)")
-
-
-def run_export(args: argparse.Namespace) -> int:
-    """``aster-jax export``: one line per problem on stderr, exit 2."""
-    try:
-        result = export_policy(args.policy, args.out, onnx=args.onnx, check_samples=args.check_samples,
-                               input_units=args.input_units)
-    except ExportError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(f"exported {result.sidecar['source']['path']} (sha256 {result.sidecar['source']['sha256'][:12]}) "
-          f"-> {result.out_dir}")
-    for role, name in result.files.items():
-        print(f"  {role}: {name}")
-    print("parity max |torch - jax|: " + ", ".join(f"{k} {v:.2e}" for k, v in result.max_abs_err.items()))
-    return 0
-
-
-if __name__ == "__main__":  # ``python -m aster_jax.export POLICY --out DIR`` (same as ``aster-jax export``)
-    _parser = argparse.ArgumentParser(prog="python -m aster_jax.export", description="export a policy to torch")
-    add_export_arguments(_parser)
-    _parser.add_argument("--write-demo-policy", action="store_true",
-                         help="first write demo_policy() (random widened weights) to POLICY, then export it")
-    _args = _parser.parse_args()
-    if _args.write_demo_policy:
-        from aster_jax import train as _train
-
-        _train.save_policy(Path(_args.policy), *demo_policy())
-    sys.exit(run_export(_args))

@@ -3,7 +3,7 @@
 Owns the analytic back-propagation of a goal state at a waypoint (paper II-C, SPEC §6), the
 hover reset (paper II-D) and their mixture. Pure JAX on ONE system (callers vmap); every draw
 runs inside jit, with no Python branching on traced values. It must not know about rewards,
-observations or policies, and the seeding never steps the simulator (only ``replay`` does,
+observations or policies, and the seeding never steps the simulator (only ``replay.py`` does,
 for tests and notebooks). ``cfg.dt`` must equal ``params.dt`` (both 0.01 s).
 
 Public API
@@ -23,10 +23,9 @@ Public API
 ``seed_trajectory(key, params, wp_pos, wp_rot, cfg, workspace_lo=None, workspace_hi=None)``
                  the ``Trajectory`` that ``seed_state`` (same key) seeds from: K+1 states,
                  K implied commands, index ``start`` the seed, index K the goal
-``candidate_trajectory(...)``  one draw without rejection (feasible-fraction measurements);
-                 ``HDSSConfig.flip`` > 0 bends inverted-gate histories into a half-loop
-``replay(params, traj, mode)``, ``traversal_check(...)``, ``attitude_error(R_B, R_T)``
-                 open-loop replay of the implied commands in ``dynamics`` and its scoring
+``candidate_trajectory(...)``  one draw without rejection (feasible-fraction measurements)
+``state_at(traj, i)``  the system state at index ``i`` of a trajectory (``replay.py`` flies
+                 the implied commands open loop from the seed, for tests and notebooks)
 
 Method (time index t = 0..K, goal at t = K)
 -------------------------------------------
@@ -95,20 +94,6 @@ first-order motor lag and rate loop (``dynamics.step``), so the commands lead th
 tau_rate d omega/dt`` (``lead = False``: plain references); for ``step_force`` the implied
 thrust and moment ``I d omega/dt + omega x I omega``.
 
-Flip seeds (``HDSSConfig.flip``, off by default; not in the paper): with the random snap, the
-thrust axis of an inverted seed stays within ~20 deg of the gate's over the whole seed
-(measured: seeds start ~150 deg from upright, moving up at 7-12 m/s on a ballistic arc), so
-a policy never sees the rotation from upright into inverted flight that a track demands.
-For the share ``flip`` of inverted-gate candidates the goal's cable lies along the thrust
-axis and turns at ``pi / (K dt)`` about ``z_W x x_T``, and going back the payload snap
-tracks a reference whose cable axis keeps turning at that rate toward ``+z_W`` (a climb
-that pitches over into the gate; ``_flip_reference``). A uniform turn keeps the thrust
-along the cable, so the limits hold; everything else (flat map, phases, feasibility,
-seed) is as above. Measured at a 3 m gate: seeds start 26 deg from upright (median; 149
-without), per-candidate feasibility ~0.35, seeds feasible 98 %, replay traverses 96.5 %.
-Gates lower than ~2 m cut the history at the floor, so those seeds start part-way
-through the turn (median 54 deg at 2 m, 92 deg at 1 m).
-
 Measured (tests and notebook; CPU, float32, nominal vehicle, gates at 0.5-3 m): per-candidate
 feasible fraction ~0.68 (upright) / ~0.78 (inverted, workspace-truncated); seeds with 8
 candidates feasible > 99.9 %; taut constraint error < 3e-7 m; open-loop replay through the
@@ -117,7 +102,6 @@ rate loop reaches the waypoint within ~5 mm (median) and traverses the gate in >
 
 from __future__ import annotations
 
-import math
 
 import dataclasses
 import jax
@@ -159,11 +143,6 @@ class HDSSConfig:
     eps_theta_deg: float = 25.0  # deg, attitude tolerance at the gate (paper Table I)
     min_steps: int = 20  # a truncated seed must lie at least this many steps before the goal
     lead: bool = True  # lead-compensate the implied commands for motor lag and rate loop
-    # Directed "flip" snap for inverted gates (off by default; not in the paper, see
-    # _flip_reference): the share of inverted-gate candidates whose payload snap tracks a
-    # half-loop, so that the seed starts near upright and its history contains the rotation.
-    flip: float = 0.0  # probability per inverted-gate candidate, in [0, 1]
-    flip_accel: tuple = (1.0, 2.0)  # |a_l - g| / g at the seed (cable force / m_l g)
 
     def __post_init__(self):
         if not 0.0 <= self.hdss_fraction <= 1.0:
@@ -178,10 +157,6 @@ class HDSSConfig:
             raise ValueError(f"min_steps must be in [2, K], got {self.min_steps}")
         if not 0.0 < self.tilt_max_deg < self.eps_theta_deg:
             raise ValueError("tilt_max_deg must be in (0, eps_theta_deg)")
-        if not 0.0 <= self.flip <= 1.0:
-            raise ValueError(f"flip must be in [0, 1], got {self.flip}")
-        if not (0.0 < self.flip_accel[0] <= self.flip_accel[1]):
-            raise ValueError(f"flip_accel must be 0 < lo <= hi, got {self.flip_accel}")
 
 
 @struct.dataclass
@@ -303,12 +278,8 @@ def _taylor_back(x, v, a, j, s, dt):
 # ----------------------------------------------------------------------------- goal
 
 
-def _sample_goal(key, params, wp_pos, wp_rot, cfg, swing=None):
-    """Goal state at the waypoint: returns a dict of the payload flat state and more.
-    ``swing`` (optional ``(use, omega, A_seed)``): where ``use``, the cable turns at the
-    angular velocity ``omega`` (rad/s, world) instead of a random swing rate, and the
-    tension changes at the constant rate that takes ``|a_l - g|`` from ``A_seed`` (m/s^2)
-    ``K dt`` before the goal to the goal's (the flip reference, ``_flip_reference``)."""
+def _sample_goal(key, params, wp_pos, wp_rot, cfg):
+    """Goal state at the waypoint: returns a dict of the payload flat state and more."""
     k_speed, k_dir, k_tilt, k_thr, k_rho, k_sw, k_swm, k_td, k_tdd = jax.random.split(key, 9)
     g = _g_vec(params)
     m_q, m_l, l = params.m_q, params.m_l, params.l
@@ -326,13 +297,9 @@ def _sample_goal(key, params, wp_pos, wp_rot, cfg, swing=None):
     # Cable direction in a cone about -z_B (payload below the rotor plane).
     frame_down = so3.rot_from_z_and_heading(-z_B, x_T)
     rho = _cone(k_rho, frame_down, jnp.deg2rad(cfg.cable_cone_deg))
-    if swing is not None:  # flip: cable along the thrust axis, so that it turns uniformly
-        rho = jnp.where(swing[0], -z_B, rho)
     u = jax.random.normal(k_sw, (3,))
     u = _normalize(u - jnp.dot(u, rho) * rho)
     rho_dot = u * jax.random.uniform(k_swm, minval=0.0, maxval=cfg.swing_rate_max)
-    if swing is not None:
-        rho_dot = jnp.where(swing[0], jnp.cross(swing[1], rho), rho_dot)
 
     x_q = wp_pos
     x_l = x_q + l * rho
@@ -349,11 +316,7 @@ def _sample_goal(key, params, wp_pos, wp_rot, cfg, swing=None):
 
     # Cable force N = ten * rho and its derivatives -> payload jerk and snap.
     ten_d = ten * jax.random.uniform(k_td, minval=-cfg.tension_rate, maxval=cfg.tension_rate)
-    if swing is not None:
-        ten_d = jnp.where(swing[0], (ten - m_l * swing[2]) / (cfg.K * cfg.dt), ten_d)
     ten_dd = ten * jax.random.uniform(k_tdd, minval=-cfg.tension_accel, maxval=cfg.tension_accel)
-    if swing is not None:  # flip: no tension acceleration (the reference's |a_l - g| is linear)
-        ten_dd = jnp.where(swing[0], 0.0, ten_dd)
     N_d = ten_d * rho + ten * rho_dot
     N_dd = ten_dd * rho + 2.0 * ten_d * rho_dot + ten * rho_ddot
     j_l = -(N_d + params.drag_l * a_l) / m_l
@@ -365,58 +328,6 @@ def _sample_goal(key, params, wp_pos, wp_rot, cfg, swing=None):
 # ----------------------------------------------------------------------------- back-propagation
 
 
-def _loop_rate(cfg):
-    """Angular rate (rad/s) of the flip reference: half a turn over the K steps."""
-    return math.pi / (cfg.K * cfg.dt)
-
-
-def _flip_reference(params, wp_rot, goal, A1, cfg):
-    """Reference payload jerk of a half-loop into an inverted gate, as a function
-    ``jerk_ref(tau) -> j_l`` of the time ``tau`` before the goal (forward-time derivative of
-    the reference acceleration ``a_ref`` below).
-
-    Not in the paper: its random snap keeps the thrust axis of an inverted seed within ~20
-    deg of the gate's over the whole seed (measured: seeds start ~150 deg from upright,
-    already on the arc), so the rotation into inverted flight is never seeded. Here the
-    cable axis ``d = (a_l - g) / |a_l - g|`` (~ the thrust axis) turns, going back, at the
-    constant rate ``_loop_rate`` from the goal's (down) toward ``+z_W`` through ``+x_T``:
-    the half-loop of a climb that pitches over into the gate. The goal's cable already turns
-    at that rate (``_sample_goal(swing=...)``), and a uniform turn keeps the thrust along
-    the cable (its centripetal part ``l omega^2`` is along ``d``), so the thrust stays
-    within limits. ``|a_l - g|`` goes linearly from the goal's to ``A1`` (drawn in
-    ``flip_accel`` g) at the seed. The snap that makes the payload jerk follow this
-    reference's replaces the random snap (the goal's own jerk is blended in over ~10
-    steps); the flat map, the phase rules and the feasibility checks are unchanged, so the
-    seed is exact as before."""
-    g = _g_vec(params)
-    T = cfg.K * cfg.dt
-    x_h = _normalize(wp_rot[:, 0] * jnp.array([1.0, 1.0, 0.0]))
-    z_w = jnp.array([0.0, 0.0, 1.0])
-    n0 = goal["a_l"] - g
-    A0 = jnp.sqrt(jnp.sum(n0 * n0))
-    d0 = n0 / A0
-    theta0 = jnp.mod(jnp.arctan2(jnp.dot(d0, x_h), jnp.dot(d0, z_w)), 2.0 * jnp.pi)  # ~pi: down
-    perp0 = d0 - jnp.dot(d0, z_w) * z_w - jnp.dot(d0, x_h) * x_h
-    r_in = jnp.sqrt(jnp.maximum(1.0 - jnp.sum(perp0 * perp0), 0.0))
-    w = _loop_rate(cfg)
-
-    def a_ref(tau):
-        x = jnp.clip(tau / T, 0.0, 1.0)
-        theta = theta0 - w * tau
-        d = r_in * (jnp.cos(theta) * z_w + jnp.sin(theta) * x_h) + perp0  # unit: r_in^2 + |perp0|^2 = 1
-        return g + (A0 * (1.0 - x) + A1 * x) * d
-
-    h = 0.5 * cfg.dt
-    j_goal = -(a_ref(h) - a_ref(0.0)) / h
-    j_mismatch = goal["j_l"] - j_goal  # decays over ~10 steps
-
-    def jerk_ref(tau):
-        j = -(a_ref(tau + h) - a_ref(tau - h)) / (2.0 * h)  # forward-time derivative
-        return j + j_mismatch * jnp.exp(-tau / (10.0 * cfg.dt))
-
-    return jerk_ref
-
-
 def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi, with_records):
     """Goal sample and K steps back. Returns ``(final carry, goal carry, records, goal)``;
     the final carry is the seed (the carry freezes when the back-propagation stops) and holds
@@ -426,17 +337,7 @@ def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi
     m_q, m_l, l = params.m_q, params.m_l, params.l
     m_tot = m_q + m_l
     g = _g_vec(params)
-    swing = None
-    if cfg.flip > 0.0:  # static: the default program has no flip branch at all
-        k_use, k_flip = jax.random.split(jax.random.fold_in(key, 7))
-        use_flip = (wp_rot[2, 2] < 0.0) & (jax.random.uniform(k_use) < cfg.flip)
-        e_y = _normalize(jnp.cross(jnp.array([0.0, 0.0, 1.0]), wp_rot[:, 0] * jnp.array([1.0, 1.0, 0.0])))
-        A_seed = params.g * jax.random.uniform(jax.random.fold_in(k_flip, 1), minval=cfg.flip_accel[0],
-                                               maxval=cfg.flip_accel[1])
-        swing = (use_flip, _loop_rate(cfg) * e_y, A_seed)
-    goal = _sample_goal(k_goal, params, wp_pos, wp_rot, cfg, swing)
-    if cfg.flip > 0.0:
-        flip_jerk = _flip_reference(params, wp_rot, goal, A_seed, cfg)
+    goal = _sample_goal(k_goal, params, wp_pos, wp_rot, cfg)
     if workspace_lo is not None:
         lo, hi = jnp.asarray(workspace_lo, jnp.float32), jnp.asarray(workspace_hi, jnp.float32)
     s_target = jax.random.uniform(k_snap, (3,), minval=-cfg.snap_max, maxval=cfg.snap_max)
@@ -463,11 +364,6 @@ def _back_propagate(key, params, wp_pos, wp_rot, cfg, workspace_lo, workspace_hi
         # --- taut candidate
         s_new = c["s_l"] + (s_target - c["s_l"]) * (dt / cfg.snap_tau)  # snap at t-1
         s_int = 0.5 * (c["s_l"] + s_new)  # constant snap over [t-1, t]
-        if cfg.flip > 0.0:  # the snap that brings the jerk onto the reference at t-1
-            j_ref = flip_jerk((n + 1.0) * dt)
-            s_flip = (c["j_l"] - j_ref) / dt
-            s_new = jnp.where(use_flip, s_flip, s_new)
-            s_int = jnp.where(use_flip, s_flip, s_int)
         xl_t, vl_t, al_t, jl_t = _taylor_back(c["x_l"], c["v_l"], c["a_l"], c["j_l"], s_int, dt)
         xq_t, vq_t, aq_t, ten_t = _flat_taut(params, xl_t, vl_t, al_t, jl_t, s_new)
         # --- switch to slack here (going back) when the cable force would vanish
@@ -601,7 +497,7 @@ def _candidate(key, params, wp_pos, wp_rot, cfg, workspace_lo=None, workspace_hi
     )
 
 
-def _state_at(traj: Trajectory, i: int) -> SystemState:
+def state_at(traj: Trajectory, i: int) -> SystemState:
     """The seeded SystemState at index i (the phase is the seeded one, not re-derived)."""
     return SystemState(
         x_q=traj.x_q[i], v_q=traj.v_q[i], quat=so3.rot_to_quat(traj.rot[i]), omega=traj.omega[i],
@@ -700,62 +596,3 @@ def composite_seed(key, params: DynamicsParams, wp_pos, wp_rot, cfg: HDSSConfig,
     use = (jax.random.uniform(k_mix) < cfg.hdss_fraction) & hd.feasible
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), hd, hover)
     return out.replace(is_hdss=use, feasible=jnp.where(use, hd.feasible, True))
-
-
-# ----------------------------------------------------------------------------- replay (tests, notebooks)
-
-
-def replay(params: DynamicsParams, traj: Trajectory, mode: str = "rate", n_extra: int = 0):
-    """Fly the trajectory's implied commands open loop from its seed.
-
-    ``mode="rate"``: normalised actions through ``dynamics.step`` (motor lag, rate loop);
-    ``mode="force"``: implied thrust and moment through ``dynamics.step_force``.
-    After the K steps the last command is held for ``n_extra`` steps.
-    Returns the stacked states (K + n_extra + 1 entries, index 0 the seed, which is index
-    ``traj.start`` of the trajectory; the goal is reached at replay index ``K - traj.start``).
-    """
-    K = traj.thrust_cmd.shape[0]
-    idx = jnp.minimum(traj.start + jnp.arange(K + n_extra), K - 1)
-    s0 = _state_at(traj, traj.start)
-    if mode == "rate":
-        acts = jax.vmap(lambda i: dynamics.command_to_action(params, traj.thrust_cmd[i], traj.omega_cmd[i]))(idx)
-
-        def body(s, a):
-            s = dynamics.step(params, s, a)
-            return s, s
-        xs = acts
-    elif mode == "force":
-        T_mean = 0.5 * (traj.thrust[1:] + traj.thrust[:-1])
-        xs = (T_mean[idx], traj.moment[idx])
-
-        def body(s, x):
-            s = dynamics.step_force(params, s, x[0], x[1])
-            return s, s
-    else:
-        raise ValueError(f"mode must be 'rate' or 'force', got {mode!r}")
-    _, states = jax.lax.scan(body, s0, xs)
-    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b], 0), s0, states)
-
-
-def attitude_error(rot_B, wp_rot):
-    """theta_err (rad): rotation angle of ``R_T^T R_B`` (SPEC §2)."""
-    return so3.rotation_angle(wp_rot.T @ rot_B)
-
-
-def traversal_check(params: DynamicsParams, states: SystemState, wp_pos, wp_rot, K,
-                    radius: float = 0.75, eps_theta_deg: float = 25.0):
-    """Distance and attitude error at replay step K (may be traced), and whether the gate is
-    traversed (SPEC §2): at some step ``(x_q - wp) . x_T`` turns from <= 0 to > 0 with
-    distance < radius and theta_err < eps_theta at that step (the env's rule, step by step).
-    ``dist_cross``/``att_err_cross`` are taken at the traversing crossing, else the first one.
-    ``states`` stacked, index 0 the seed."""
-    rots = jax.vmap(so3.quat_to_rot)(states.quat)
-    err = jax.vmap(lambda R: attitude_error(R, wp_rot))(rots)
-    dist = jnp.sqrt(jnp.sum((states.x_q - wp_pos) ** 2, -1))
-    along = (states.x_q - wp_pos) @ wp_rot[:, 0]
-    cross = (along[:-1] <= 0.0) & (along[1:] > 0.0)
-    good = cross & (dist[1:] < radius) & (err[1:] < jnp.deg2rad(eps_theta_deg))
-    ok = jnp.any(good)
-    i = jnp.where(ok, jnp.argmax(good), jnp.argmax(cross)) + 1
-    return dict(dist_goal=dist[K], att_err_goal=err[K], crossed=jnp.any(cross), cross_index=i,
-                dist_cross=dist[i], att_err_cross=err[i], traversed=ok)

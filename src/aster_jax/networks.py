@@ -141,3 +141,25 @@ def gaussian_entropy(dist: distribution.NormalTanhDistribution, dist_params: jax
     """Entropy of the pre-tanh Gaussian, summed over action dimensions (deterministic; the
     tanh correction brax estimates by sampling is left out)."""
     return jnp.sum(dist.create_dist(dist_params).entropy(), axis=-1)
+
+
+def widen_observation(params: PolicyParams, size: int) -> PolicyParams:
+    """``params`` of a policy for ``n`` observations, as one for ``size >= n`` whose first
+    ``n`` inputs are the old ones: the policy and value MLPs get zero first-layer weights on
+    the new inputs, so both compute what they did, whatever the new inputs hold, until
+    training moves those weights (``init_policy`` from a 37-value policy into a run with
+    ``env.obs.height``); the observation statistics get mean 0 and std 1 there."""
+    def widen(module):
+        kernel = jnp.asarray(module["params"]["hidden_0"]["kernel"])
+        pad = jnp.zeros((size - kernel.shape[0], kernel.shape[1]), kernel.dtype)
+        first = {**module["params"]["hidden_0"], "kernel": jnp.concatenate([kernel, pad], axis=0)}
+        return {**module, "params": {**module["params"], "hidden_0": first}}
+
+    stats = params.obs_stats
+    n = int(stats.mean.shape[-1])
+    if n > size:
+        raise ValueError(f"a policy for {n} observations cannot start one for {size}")
+    grow = lambda x, v: jnp.concatenate([jnp.asarray(x), jnp.full((size - n,), v, jnp.asarray(x).dtype)])  # noqa: E731
+    stats = stats.replace(mean=grow(stats.mean, 0.0), std=grow(stats.std, 1.0),
+                          summed_variance=grow(stats.summed_variance, 0.0))
+    return PolicyParams(policy=widen(params.policy), value=widen(params.value), obs_stats=stats)

@@ -13,30 +13,13 @@ Usage::
     state = trainer.init(key)
     state, metrics = trainer.run(state, n)               # n iterations per compiled call
 
-Optional behaviour cloning: with ``PPOConfig.demo_coef > 0`` and ``Trainer(..., demos=Demos(obs,
-action))``, every minibatch adds ``demo_coef * demo_loss`` on ``demo_batch`` demonstrated pairs
-drawn with replacement (the squared distance between the deterministic action and the
-demonstrated one). The demonstrations are plain arrays; where they come from is the caller's
-business (``train.py`` asks the env, e.g. ``AsterEnv.demonstrations``).
-
 Optional in-program DAgger: with ``PPOConfig.expert_coef > 0`` and ``Trainer(..., expert=params,
 expert_mask=fn)``, every minibatch adds ``expert_coef * expert_loss``: on the minibatch's own
 rollout observations where ``expert_mask(obs)`` holds, the squared distance between the
 student's deterministic action and the expert's (a frozen policy of the same network
 config). The labels are computed inside the compiled program on the states the student
 itself reaches, so the student is told what to do where it actually goes wrong (DAgger,
-Ross et al. 2011), not only along the expert's own flights as with ``demos``.
-
-Optional temporally correlated exploration: with ``PPOConfig.noise_corr = beta > 0`` the
-standard-normal noise of the action samples follows an AR(1) process over the steps of each
-rollout, ``eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t`` (``eps_0`` and ``xi_t`` standard
-normal), so every ``eps_t`` is still N(0, 1) but neighbouring steps are correlated by
-``beta`` (time constant ``1 / (1 - beta)`` steps), meant to explore sustained body rates
-(a flip needs ~30 control steps of them). The log-probabilities stay those of the per-step
-Gaussian (as in Hollenstein et al., "Colored noise in PPO", 2024). ``noise_corr = 0`` makes
-the same draws as the white-noise sampler always did. On the ASTER task PPO shrank its
-learnt std until the trajectory's perturbation was as small as with white noise, and learnt
-more slowly (results/policy/TRAINING.md, 2026-12-17), so it is off by default.
+Ross et al. 2011).
 
 Optional adaptive learning rate: with ``PPOConfig.desired_kl > 0`` the learning rate lives in
 the optimiser state (``optax.inject_hyperparams``) and follows rsl_rl's ``"adaptive"``
@@ -99,9 +82,6 @@ class PPOConfig:
     entropy_coef: float = 1e-3  # entropy of the pre-tanh Gaussian
     reward_scaling: float = 1.0  # rewards are multiplied by this in GAE
     normalize_advantage: bool = True  # per minibatch
-    demo_coef: float = 0.0  # weight of the behaviour-cloning term on ``Demos`` (0: plain PPO)
-    demo_batch: int = 256  # demonstrations drawn (with replacement) per minibatch
-    noise_corr: float = 0.0  # beta of AR(1) exploration noise across the steps of a rollout (0: white)
     desired_kl: float = 0.0  # > 0: rsl_rl's adaptive learning rate toward this KL per minibatch (0: fixed)
     expert_coef: float = 0.0  # weight of the DAgger term toward ``Trainer(expert=...)`` (0: off)
     network: NetworkConfig = NetworkConfig()
@@ -117,13 +97,8 @@ class PPOConfig:
             raise ValueError("gamma and gae_lambda must lie in [0, 1]")
         if not self.desired_kl >= 0.0:
             raise ValueError(f"desired_kl must be >= 0 (0: a fixed learning rate), got {self.desired_kl}")
-        if not 0.0 <= self.noise_corr < 1.0:
-            raise ValueError(f"noise_corr must lie in [0, 1), got {self.noise_corr}")
         if not self.expert_coef >= 0.0:
             raise ValueError(f"expert_coef must be >= 0 (0: off), got {self.expert_coef}")
-        if not self.demo_coef >= 0.0 or int(self.demo_batch) <= 0:
-            raise ValueError(f"demo_coef must be >= 0 and demo_batch positive, got {self.demo_coef}, "
-                             f"{self.demo_batch}")
 
     @property
     def steps_per_iteration(self) -> int:
@@ -157,19 +132,6 @@ class Batch:
     log_prob: jax.Array  # (...)
     advantage: jax.Array  # (...)
     target: jax.Array  # (...) value target (advantage + value)
-
-
-@struct.dataclass
-class Demos:
-    """Demonstrated (observation, action) pairs for the optional behaviour-cloning term
-    (``PPOConfig.demo_coef``); fixed for the whole run."""
-
-    obs: jax.Array  # (D, obs_size) raw observations, as the env returns them
-    action: jax.Array  # (D, act_size) the demonstrated actions, in [-1, 1]
-
-    @property
-    def size(self) -> int:
-        return int(self.obs.shape[0])
 
 
 @struct.dataclass
@@ -273,21 +235,6 @@ def adapt_learning_rate(lr: jax.Array, kl: jax.Array, desired_kl: float, factor:
     return jnp.where((kl < 0.5 * desired_kl) & (kl > 0.0), jnp.minimum(lr_max, lr * factor), lr)
 
 
-def correlated_noise(prev: jax.Array, key: jax.Array, beta: float) -> jax.Array:
-    """One step of the AR(1) exploration noise: ``beta * prev + sqrt(1 - beta^2) * xi``,
-    ``xi ~ N(0, 1)`` of ``prev``'s shape. Stationary: N(0, 1) in, N(0, 1) out."""
-    xi = jax.random.normal(key, prev.shape, prev.dtype)
-    return beta * prev + math.sqrt(1.0 - beta * beta) * xi
-
-
-def demo_loss(networks: Networks, params: PolicyParams, obs: jax.Array, action: jax.Array) -> jax.Array:
-    """Behaviour cloning: mean over the rows of ``|tanh(mean(obs)) - action|^2``, the squared
-    distance between the deterministic action (what evaluation flies) and the demonstrated
-    one. ``obs (n, obs_size)``, ``action (n, act_size)``."""
-    d = networks.deterministic_action(params, obs) - action
-    return jnp.mean(jnp.sum(d * d, axis=-1))
-
-
 def expert_loss(networks: Networks, params: PolicyParams, expert: PolicyParams, obs: jax.Array,
                 mask: jax.Array) -> tuple[jax.Array, jax.Array]:
     """DAgger: the mean over the rows of ``obs (n, obs_size)`` where ``mask (n,)`` holds of
@@ -323,7 +270,7 @@ def data_mesh(devices=None) -> Mesh:
 class Trainer:
     """Builds the compiled PPO program for one config and env (see module docstring)."""
 
-    def __init__(self, config: PPOConfig, env: Env, mesh: Mesh | None = None, demos: Demos | None = None,
+    def __init__(self, config: PPOConfig, env: Env, mesh: Mesh | None = None,
                  expert: PolicyParams | None = None, expert_mask: Any = None):
         if env.observation_size != config.network.observation_size or env.action_size != config.network.action_size:
             config = dataclasses.replace(config, network=dataclasses.replace(
@@ -332,14 +279,6 @@ class Trainer:
             raise ValueError(f"num_envs = {config.num_envs} must be divisible by the {mesh.size} devices")
         if mesh is not None and (config.steps_per_iteration // config.num_minibatches) % mesh.size:
             raise ValueError("the minibatch size must be divisible by the number of devices")
-        if config.demo_coef > 0.0:
-            if demos is None or demos.size == 0:
-                raise ValueError("ppo.demo_coef > 0 needs demonstrations (Trainer(..., demos=Demos(...)))")
-            if demos.obs.shape[1:] != (config.network.observation_size,) or \
-                    demos.action.shape != (demos.size, config.network.action_size):
-                raise ValueError(f"demonstrations of shapes {demos.obs.shape}, {demos.action.shape} do not "
-                                 f"match the env ({config.network.observation_size} observations, "
-                                 f"{config.network.action_size} actions)")
         if config.expert_coef > 0.0:
             if expert is None or expert_mask is None:
                 raise ValueError("ppo.expert_coef > 0 needs an expert and its mask (Trainer(..., expert=params, "
@@ -352,7 +291,6 @@ class Trainer:
         self.config = config
         self.env = env
         self.mesh = mesh
-        self.demos = demos if config.demo_coef > 0.0 else None
         self.expert = expert if config.expert_coef > 0.0 else None
         self.expert_mask = expert_mask
         self.networks = make_networks(config.network)
@@ -402,18 +340,11 @@ class Trainer:
         episode metrics summed over the episodes that ended, episode count)."""
         nets = self.networks
 
-        beta = float(self.config.noise_corr)
-
         def env_step(carry, key_step):
-            env_state, episodes, finished, noise = carry
+            env_state, episodes, finished = carry
             obs = env_state.obs
             dist_params = nets.dist_params(params, obs)
-            if beta > 0.0:
-                noise = correlated_noise(noise, key_step, beta)
-                dist = nets.dist.create_dist(dist_params)
-                raw_action = dist.loc + dist.scale * noise
-            else:
-                raw_action = nets.dist.sample_no_postprocessing(dist_params, key_step)
+            raw_action = nets.dist.sample_no_postprocessing(dist_params, key_step)
             log_prob = nets.dist.log_prob(dist_params, raw_action)
             next_state = self._constrain(self._step(env_state, jnp.tanh(raw_action)), 0)
             done = next_state.done.astype(jnp.float32)
@@ -428,17 +359,12 @@ class Trainer:
                                     reward=next_state.reward.astype(jnp.float32), done=done,
                                     truncation=info["truncation"].astype(jnp.float32),
                                     final_obs=info["final_obs"])
-            return (next_state, episodes, finished, noise), transition
+            return (next_state, episodes, finished), transition
 
         zero = jnp.zeros((), jnp.float32)
         finished0 = (zero, zero, {k: zero for k in episodes.metrics}, zero)
         keys = jax.random.split(key, self.config.unroll_length)
-        noise0 = jnp.zeros((), jnp.float32)
-        if beta > 0.0:  # the rollout's first noise, stationary: N(0, 1)
-            shape = env_state.obs.shape[:1] + (self.config.network.action_size,)
-            noise0 = self._constrain(jax.random.normal(jax.random.fold_in(key, 0xC0), shape), 0)
-        (env_state, episodes, finished, _), data = jax.lax.scan(env_step, (env_state, episodes, finished0, noise0),
-                                                                keys)
+        (env_state, episodes, finished), data = jax.lax.scan(env_step, (env_state, episodes, finished0), keys)
         return env_state, episodes, data, finished
 
     def update(self, params: PolicyParams, opt_state, data: Transition, key: jax.Array):
@@ -453,20 +379,16 @@ class Trainer:
                       advantage=advantage, target=target)
         n = cfg.steps_per_iteration
         batch = jax.tree_util.tree_map(lambda x: x.reshape((n,) + x.shape[2:]), batch)
-        demos, expert = self.demos, self.expert
+        expert = self.expert
         # The expert's labels and the mask depend only on the rollout: once per iteration,
         # shuffled into the minibatches with the batch (None without an expert).
         labels = ((nets.deterministic_action(expert, batch.obs), self.expert_mask(batch.obs))
                   if expert is not None else None)
 
-        def loss_fn(w, b, demo_idx):
+        def loss_fn(w, b):
             b, labels = b
             p = _with_weights(params, w)
             loss, metrics = ppo_loss(nets, p, b, cfg)
-            if demos is not None:
-                bc = demo_loss(nets, p, demos.obs[demo_idx], demos.action[demo_idx])
-                loss = loss + cfg.demo_coef * bc
-                metrics.update({"loss/demo": bc, "loss/total": loss})
             if expert is not None:  # static: no expert code in the default program
                 dg, share = _masked_imitation(nets, p, b.obs, *labels)
                 loss = loss + cfg.expert_coef * dg
@@ -474,14 +396,10 @@ class Trainer:
             return loss, metrics
 
         grad_fn = jax.grad(loss_fn, has_aux=True)
-        shape = (cfg.num_epochs, cfg.num_minibatches)
-        demo_idx = (jax.random.randint(jax.random.fold_in(key, 0xDE30), shape + (cfg.demo_batch,), 0, demos.size)
-                    if demos is not None else jnp.zeros(shape + (1,), jnp.int32))
 
-        def minibatch_step(carry, xs):
-            minibatch, idx = xs
+        def minibatch_step(carry, minibatch):
             weights, opt_state = carry
-            grads, metrics = grad_fn(weights, minibatch, idx)
+            grads, metrics = grad_fn(weights, minibatch)
             metrics["loss/grad_norm"] = optax.tree.norm(grads)
             if cfg.desired_kl > 0.0:  # rsl_rl: adapt on this minibatch's KL before its step
                 lr = adapt_learning_rate(learning_rate_of(opt_state), metrics["loss/approx_kl"], cfg.desired_kl)
@@ -490,17 +408,16 @@ class Trainer:
             updates, opt_state = self.optimizer.update(grads, opt_state, weights)
             return (optax.apply_updates(weights, updates), opt_state), metrics
 
-        def epoch_step(carry, xs):
-            key_epoch, idx = xs
+        def epoch_step(carry, key_epoch):
             perm = jax.random.permutation(key_epoch, n)
             minibatches = jax.tree_util.tree_map(
                 lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]),
                 (batch, labels))
             minibatches = self._constrain(minibatches, 1)
-            return jax.lax.scan(minibatch_step, carry, (minibatches, idx))
+            return jax.lax.scan(minibatch_step, carry, minibatches)
 
         (weights, opt_state), metrics = jax.lax.scan(epoch_step, (_weights(params), opt_state),
-                                                     (jax.random.split(key, cfg.num_epochs), demo_idx))
+                                                     jax.random.split(key, cfg.num_epochs))
         return _with_weights(params, weights), opt_state, jax.tree_util.tree_map(jnp.mean, metrics)
 
     def iteration_step(self, state: TrainState, _=None) -> tuple[TrainState, dict[str, jax.Array]]:

@@ -1,25 +1,13 @@
-"""Waypoint tracks: the training sampler, the paper's named tracks, and their JSON files.
+"""Waypoint tracks: the paper's named tracks, random tracks, and their JSON files.
 
 Owns what a track is (a sequence of waypoints, each a position and a target frame
-``R_T^W``), how random waypoints are drawn (the training sampler that ``env.py`` uses after
-every traversal and at every reset), and how tracks are read from and written to JSON.
-It must not know about rewards, policies or the dynamics.
+``R_T^W``) and how tracks are read from and written to JSON; random tracks come from the
+sampler (``sampler.py``). It must not know about rewards, policies or the dynamics.
 
 Waypoint frame (docs/CONTRACTS.md): ``rot[:, 2]`` (``z_T``) is the required thrust axis
 (``+z_W`` upright, ``-z_W`` inverted), ``rot[:, 0]`` (``x_T``) the direction of passage.
 Upright with yaw psi: ``rot_z(psi)``; inverted: ``rot_z(psi) @ rot_x(pi)`` (``x_T`` keeps
 the heading psi, ``z_T`` points down).
-
-Training sampler (SPEC §7): the next waypoint is the previous one plus a horizontal offset
-``U([-2, 2]^2)`` m, at an absolute height ``U(0.5, 3.0)`` m; an offset that would leave the
-waypoint region ``|x|, |y| <= region_xy`` is mirrored (then clipped), so the random walk
-stays away from the walls. ``x_T`` is horizontal and points along the direction of travel
-(previous -> new waypoint) turned by a uniform yaw perturbation ``U(-heading_noise,
-heading_noise)``; the waypoint is inverted with probability ``p_inverted``. Two options the
-paper does not have, off by default: ``min_separation`` (an offset shorter than this is pushed
-out radially) and ``inverted_height_lo`` (inverted waypoints drawn from ``U(this, 3.0)``).
-``inverted_max_drop`` and ``tilt_share`` (tilted waypoints between upright and inverted) are
-documented at ``_height`` and ``_maybe_tilted``.
 
 JSON track file (copy one of ``src/aster_jax/tracks/*.json`` and edit it)::
 
@@ -62,12 +50,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from aster_jax import so3
+from aster_jax.sampler import SamplerConfig, is_inverted, sample_waypoints, waypoint_rot  # noqa: F401
 
 TRACK_DIR = Path(__file__).resolve().parent / "tracks"
 NAMED_TRACKS = ("ribbon", "croissant", "multi_heading", "single_loop", "double_loops")
 
-# Defaults of the training sampler (EnvConfig carries the same names; SPEC §7).
+# The workspace of the paper (Table I; config.EpisodeConfig's defaults).
 DEFAULT_WORKSPACE_LO = (-8.0, -8.0, 0.1)
 DEFAULT_WORKSPACE_HI = (8.0, 8.0, 8.0)
 
@@ -75,136 +63,6 @@ DEFAULT_WORKSPACE_HI = (8.0, 8.0, 8.0)
 class TrackFileError(ValueError):
     """A track file (or track dictionary) that cannot be used; the message names the file,
     the waypoint and the field."""
-
-
-# ----------------------------------------------------------------------------- frames
-
-
-def waypoint_rot(yaw: jax.Array, inverted: jax.Array) -> jax.Array:
-    """``R_T^W`` (3, 3) of a waypoint with heading ``yaw`` (rad), upright or inverted."""
-    upright = so3.rot_z(yaw)
-    flipped = upright @ so3.rot_x(jnp.asarray(math.pi, jnp.float32))
-    return jnp.where(inverted, flipped, upright)
-
-
-def is_inverted(rot: jax.Array) -> jax.Array:
-    """True where the waypoint's thrust axis points downward (``z_T . z_W < 0``)."""
-    return rot[..., 2, 2] < 0.0
-
-
-# ----------------------------------------------------------------------------- sampler
-
-
-@struct.dataclass
-class SamplerParams:
-    """Ranges of the training waypoint sampler (static Python floats)."""
-
-    offset_xy: float = struct.field(pytree_node=False, default=2.0)  # m, half-width of offset
-    height_lo: float = struct.field(pytree_node=False, default=0.5)  # m, absolute height range
-    height_hi: float = struct.field(pytree_node=False, default=3.0)
-    region_xy: float = struct.field(pytree_node=False, default=5.0)  # m, |x|,|y| bound of wps
-    p_inverted: float = struct.field(pytree_node=False, default=0.3)  # probability inverted
-    heading_noise: float = struct.field(pytree_node=False, default=math.radians(45.0))  # rad
-    min_separation: float = struct.field(pytree_node=False, default=0.0)  # m, horizontal offset >= this
-    inverted_height_lo: float = struct.field(pytree_node=False, default=0.5)  # m, inverted wps: U(this, hi)
-    inverted_max_drop: float = struct.field(pytree_node=False, default=math.inf)  # m, inverted wp >= prev z - this
-    tilt_share: float = struct.field(pytree_node=False, default=0.0)  # share of wps rolled by +-U(0, 180) deg
-    ahead_share: float = struct.field(pytree_node=False, default=0.0)  # share of offsets turned ahead of prev x_T
-
-    @classmethod
-    def from_config(cls, cfg: Any) -> "SamplerParams":
-        """From any object with EnvConfig's sampler fields."""
-        return cls(
-            offset_xy=float(cfg.wp_offset_xy),
-            height_lo=float(cfg.wp_height[0]),
-            height_hi=float(cfg.wp_height[1]),
-            region_xy=float(cfg.wp_region_xy),
-            p_inverted=float(cfg.p_inverted),
-            heading_noise=math.radians(float(cfg.heading_noise_deg)),
-            min_separation=float(cfg.wp_min_separation),
-            inverted_height_lo=float(cfg.wp_height_inverted_lo if cfg.wp_height_inverted_lo is not None
-                                     else cfg.wp_height[0]),
-            inverted_max_drop=float(cfg.wp_inverted_max_drop if cfg.wp_inverted_max_drop is not None else math.inf),
-            tilt_share=float(cfg.wp_tilt_share),
-            ahead_share=float(cfg.wp_ahead_share),
-        )
-
-
-def sample_next_waypoint(key: jax.Array, prev_pos: jax.Array, sp: SamplerParams,
-                         prev_rot: Optional[jax.Array] = None) -> tuple[jax.Array, jax.Array]:
-    """Draw the waypoint after ``prev_pos`` (3,): returns ``(pos (3,), rot (3, 3))``.
-
-    One random draw (a single ``uniform(key, (5,))``), jit- and vmap-safe. ``prev_rot``
-    (the previous waypoint's ``R_T^W``) is used by ``ahead_share`` only (``_ahead``).
-    """
-    u = jax.random.uniform(key, (5,))
-    d = sp.offset_xy * (2.0 * u[:2] - 1.0)
-    if sp.ahead_share > 0.0 and prev_rot is not None:  # static: the default program has no such code
-        d = _ahead(key, d, prev_rot, sp)
-    if sp.min_separation > 0.0:  # push short offsets out radially to min_separation
-        r = jnp.sqrt(jnp.sum(d * d))
-        d = jnp.where(r < sp.min_separation, d * (sp.min_separation / jnp.maximum(r, 1e-6)), d)
-    lim = sp.region_xy
-    cand = prev_pos[:2] + d
-    mirrored = prev_pos[:2] - d
-    xy = jnp.clip(jnp.where(jnp.abs(cand) > lim, mirrored, cand), -lim, lim)
-    inverted = u[4] < sp.p_inverted
-    z = _height(sp, u[2], inverted, prev_pos[2])
-    pos = jnp.concatenate([xy, z[None]])
-    step = xy - prev_pos[:2]
-    yaw = jnp.arctan2(step[1], step[0]) + sp.heading_noise * (2.0 * u[3] - 1.0)
-    rot = _maybe_tilted(key, u[4], waypoint_rot(yaw, inverted), sp)
-    return pos, rot
-
-
-def _ahead(key: jax.Array, d: jax.Array, prev_rot: jax.Array, sp: SamplerParams) -> jax.Array:
-    """The sampler's forward legs (``ahead_share`` > 0; not in the paper): with probability
-    ``ahead_share`` a horizontal offset ``d`` that points behind the previous waypoint's
-    ``x_T`` is mirrored across the gate plane (``d - 2 (d . x) x``, x the unit horizontal
-    ``x_T``), so the next waypoint lies ahead of the gate, within 90 deg of where it is
-    flown through, at the same distance (the mirror image of the square's rear half, which
-    may reach past the square's corners). Such legs leave no room to turn before the next
-    gate, and three quarters of the shipped policy's slow legs are of this kind
-    (``results/trials/2026-12-18-speed``). Its draw comes from
-    ``fold_in(key, 2)``, so with ``ahead_share = 0`` the sampler's random stream is the paper's."""
-    x = prev_rot[:2, 0]
-    x = x / jnp.maximum(jnp.sqrt(jnp.sum(x * x)), 1e-6)
-    along = jnp.dot(d, x)
-    use = (along < 0.0) & (jax.random.uniform(jax.random.fold_in(key, 2)) < sp.ahead_share)
-    return jnp.where(use, d - 2.0 * along * x, d)
-
-
-def _maybe_tilted(key: jax.Array, u_kind: jax.Array, rot: jax.Array, sp: SamplerParams) -> jax.Array:
-    """The sampler's tilted waypoints (``tilt_share`` > 0; not in the paper): a waypoint whose
-    kind draw ``u_kind`` lies in ``[p_inverted, p_inverted + tilt_share)`` (an upright one
-    otherwise) is rolled about its ``x_T`` by an angle ``U(-180, 180)`` deg, so that
-    ``z_T`` is tilted anywhere between upright and inverted. Its extra draw comes from
-    ``fold_in(key, 1)``, so with ``tilt_share = 0`` the sampler's random stream is the paper's."""
-    if sp.tilt_share <= 0.0:  # static: the default program has no tilt code
-        return rot
-    angle = math.pi * (2.0 * jax.random.uniform(jax.random.fold_in(key, 1)) - 1.0)
-    tilted = (u_kind >= sp.p_inverted) & (u_kind < sp.p_inverted + sp.tilt_share)
-    return jnp.where(tilted, rot @ so3.rot_x(angle), rot)
-
-
-def _height(sp: SamplerParams, u: jax.Array, inverted: jax.Array, prev_z=None) -> jax.Array:
-    """Absolute waypoint height: ``U(height_lo, height_hi)``; inverted ones
-    ``U(inverted_height_lo, height_hi)`` (room below to roll out of an inverted pass), and no
-    lower than ``inverted_max_drop`` below the previous waypoint ``prev_z`` when that is finite."""
-    lo = jnp.where(inverted, sp.inverted_height_lo, sp.height_lo)
-    if prev_z is not None and math.isfinite(sp.inverted_max_drop):
-        lo = jnp.where(inverted, jnp.clip(prev_z - sp.inverted_max_drop, lo, sp.height_hi), lo)
-    return lo + (sp.height_hi - lo) * u
-
-
-def sample_first_waypoint(key: jax.Array, sp: SamplerParams) -> tuple[jax.Array, jax.Array]:
-    """A waypoint anywhere in the waypoint region, uniform heading (the start of a queue)."""
-    u = jax.random.uniform(key, (5,))
-    xy = sp.region_xy * (2.0 * u[:2] - 1.0)
-    inverted = u[4] < sp.p_inverted
-    z = _height(sp, u[2], inverted)
-    yaw = math.pi * (2.0 * u[3] - 1.0)
-    return jnp.concatenate([xy, z[None]]), _maybe_tilted(key, u[4], waypoint_rot(yaw, inverted), sp)
 
 
 # ----------------------------------------------------------------------------- tracks
@@ -444,43 +302,23 @@ def named_track(name: str) -> Track:
     return load_track(TRACK_DIR / f"{key}.json")
 
 
-def random_track_arrays(key: jax.Array, n_waypoints: int, sp: SamplerParams) -> tuple[jax.Array, jax.Array]:
-    """``(pos (n, 3), rot (n, 3, 3))`` of ``n_waypoints`` drawn from the training sampler
-    (SPEC §7) with ``key``: the first waypoint, then a scan of ``sample_next_waypoint``;
-    jit/vmap-able (``evaluate.random_tracks`` draws hundreds at once)."""
-    k_first, k_rest = jax.random.split(key)
-    p0, r0 = sample_first_waypoint(k_first, sp)
-
-    def body(prev, k):
-        p, r = sample_next_waypoint(k, prev[0], sp, prev[1])
-        return (p, r), (p, r)
-
-    _, (ps, rs) = jax.lax.scan(body, (p0, r0), jax.random.split(k_rest, max(n_waypoints - 1, 1)))
-    pos = jnp.concatenate([p0[None], ps], axis=0)[:n_waypoints]
-    rot = jnp.concatenate([r0[None], rs], axis=0)[:n_waypoints]
-    return pos, rot
-
-
-def sampled_track(pos, rot, config: Any, name: str) -> Track:
-    """A ``Track`` of sampled waypoints ``pos``, ``rot``: time limit ``config.episode_length_s``,
-    hover start 1 m behind the first waypoint (``Track.resolved_start``; an upright approach
-    to an inverted first waypoint is fine), kept 0.2 m inside the workspace."""
-    track = Track(name=name, pos=np.asarray(pos, float), rot=np.asarray(rot, float),
-                  time_limit_s=float(config.episode_length_s))
+def sampled_track(pos, rot, time_limit_s: float, name: str, workspace_lo=DEFAULT_WORKSPACE_LO,
+                  workspace_hi=DEFAULT_WORKSPACE_HI) -> Track:
+    """A ``Track`` of sampled waypoints ``pos``, ``rot``: hover start 1 m behind the first
+    waypoint (``Track.resolved_start``; an upright approach to an inverted first waypoint is
+    fine), kept 0.2 m inside the workspace."""
+    track = Track(name=name, pos=np.asarray(pos, float), rot=np.asarray(rot, float), time_limit_s=float(time_limit_s))
     start, _ = track.resolved_start()
-    lo, hi = np.asarray(config.workspace_lo) + 0.2, np.asarray(config.workspace_hi) - 0.2
+    lo, hi = np.asarray(workspace_lo) + 0.2, np.asarray(workspace_hi) - 0.2
     return dataclasses.replace(track, start_pos=np.clip(start, lo, hi))
 
 
-def random_track(key: jax.Array, n_waypoints: int = 10, config: Any = None, name: str = "random") -> Track:
-    """A track of ``n_waypoints`` from the training sampler (SPEC §7), hover start 1 m
-    behind the first waypoint. ``config``: an ``EnvConfig`` (default: ``EnvConfig()``)."""
-    if config is None:
-        from aster_jax.env import EnvConfig  # local import: env imports this module
-
-        config = EnvConfig()
-    pos, rot = random_track_arrays(key, n_waypoints, SamplerParams.from_config(config))
-    return sampled_track(pos, rot, config, name)
+def random_track(key: jax.Array, n_waypoints: int = 10, sampler: SamplerConfig = SamplerConfig(),
+                 time_limit_s: float = 10.0, name: str = "random") -> Track:
+    """A track of ``n_waypoints`` from the sampler (SPEC §7; default: the evaluation
+    protocol's), hover start 1 m behind the first waypoint."""
+    pos, rot = sample_waypoints(key, n_waypoints, sampler)
+    return sampled_track(pos, rot, time_limit_s, name)
 
 
 def stack_tracks(tracks: Sequence[Track]) -> TrackArrays:
