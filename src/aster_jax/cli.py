@@ -174,7 +174,7 @@ def _add_eval(p: argparse.ArgumentParser) -> None:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    from aster_jax import evaluate as ev
+    from aster_jax import evaluate, report as ev
 
     try:
         rep = ev.evaluate_policy(args.policy, args.track or ["ribbon"], num_tracks=args.num_tracks,
@@ -183,7 +183,7 @@ def _run_eval(args: argparse.Namespace) -> int:
                                  cable_length_scale=args.cable_length_scale, time_limit=args.time_limit,
                                  out=args.out, figures=not args.no_figure, plot_tracks=args.plot_tracks,
                                  animate=args.animate, keyframe_dt=args.keyframe_dt)
-    except ev.EvalError as e:
+    except evaluate.EvalError as e:
         return _error(e)
     limit = f"   time limit {args.time_limit:g} s" if args.time_limit is not None else ""
     metrics = rep.result.metrics

@@ -38,7 +38,6 @@ import dataclasses
 import functools
 import json
 import platform
-import sys
 import time
 import warnings
 from pathlib import Path
