@@ -6,6 +6,8 @@ randomisation, so scripted states stay exactly as written; the reset, NaN and PP
 the default composite (HDSS) resets.
 """
 
+import dataclasses
+import json
 import math
 
 import jax
@@ -13,12 +15,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from aster_jax import config
 from aster_jax import dynamics as dyn
+from aster_jax import env as E
 from aster_jax import hdss, so3
+from aster_jax import observation as ob
+from aster_jax import sampler as smp
 from aster_jax import tracks as tr
+from aster_jax.config import ConfigError, EnvConfig, EpisodeConfig, RewardConfig, TraversalConfig
 from aster_jax.env import (
-    OBS_SIZE, AsterEnv, EnvConfig, observation, reward_crash, reward_safe, reward_smooth, reward_target,
-    traversal, wrap_for_brax_training,
+    AsterEnv, observe, reward_crash, reward_safe, reward_smooth, reward_target, traversal, wrap_for_brax_training,
 )
 
 CFG = EnvConfig()
@@ -27,8 +33,18 @@ HOVER_ENV = AsterEnv(HOVER_CFG)
 P = HOVER_CFG.dynamics_params()
 HOVER_ACTION = np.array([2.0 / 3.5 - 1.0, 0.0, 0.0, 0.0], np.float32)  # T = (m_q + m_l) g = T_max / 3.5
 
+# a gate frame whose x_T points straight up (rot_y(-90 deg)): no heading
+X_T_UP = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], np.float32)
+
 reset_1 = jax.jit(HOVER_ENV.reset)
 step_1 = jax.jit(HOVER_ENV.step)
+
+
+def with_(cfg, **leaves):
+    """``cfg`` with leaves set by path, ``group__field=value`` (``episode__length_s=0.05``)."""
+    for name, value in leaves.items():
+        cfg = config.override(cfg, name.replace("__", "."), value)
+    return cfg
 
 
 def scripted(state, x_q, v_q, rot_B, wp_pos, wp_rot, next_pos=None, next_rot=None, prev_action=HOVER_ACTION):
@@ -45,39 +61,70 @@ def scripted(state, x_q, v_q, rot_B, wp_pos, wp_rot, next_pos=None, next_rot=Non
 
 def test_config_defaults_are_paper_table_1():
     c = CFG
-    assert (c.k_q, c.k_v, c.k_l) == ((4.0, 4.0, 3.0), (5.0, 5.0, 5.0), (0.5, 0.5, 0.5))
-    assert (c.sigma_p, c.sigma_theta, c.eps_theta, c.L, c.C) == (3.0, 2.0, 25.0, 0.75, 5.0)
-    assert (c.lambda_1, c.lambda_2, c.lambda_3, c.r_exceed, c.r_bound) == (10.0, 10.0, 1e-4, 3.0, 10.0)
-    assert (c.workspace_lo, c.workspace_hi) == ((-8.0, -8.0, 0.1), (8.0, 8.0, 8.0))
+    assert (c.obs.k_q, c.obs.k_v, c.obs.k_l) == ((4.0, 4.0, 3.0), (5.0, 5.0, 5.0), (0.5, 0.5, 0.5))
+    r, t = c.reward, c.traversal
+    assert (r.sigma_p, r.sigma_theta, t.eps_theta, t.L, r.C) == (3.0, 2.0, 25.0, 0.75, 5.0)
+    assert (r.lambda_1, r.lambda_2, r.lambda_3, r.r_exceed, r.r_bound) == (10.0, 10.0, 1e-4, 3.0, 10.0)
+    assert (c.episode.workspace_lo, c.episode.workspace_hi) == ((-8.0, -8.0, 0.1), (8.0, 8.0, 8.0))
     assert dict(c.randomize) == {"m_l": 0.2, "l": 0.2}
     assert c.episode_steps == 1000 and c.hdss.hdss_fraction == 0.9
+    assert c.observation_size == 37 and c.obs.frame == "world" and not c.obs.height
+    assert r.progress == 0.0 and c.episode.waypoint_timeout_s is None  # the options beyond the paper: off
 
 
-@pytest.mark.parametrize("field, value", [
-    ("L", -1.0), ("eps_theta", 0.0), ("sigma_p", -0.1), ("k_q", (4.0, 0.0, 3.0)), ("p_inverted", 1.5),
-    ("episode_length_s", 0.0), ("workspace_hi", (8.0, 8.0, 0.0)), ("wp_height", (0.5, 9.0)),
+@pytest.mark.parametrize("path, value", [
+    ("traversal.L", -1.0), ("traversal.eps_theta", 0.0), ("reward.sigma_p", -0.1), ("reward.r_bound", -1.0),
+    ("obs.k_q", (4.0, 0.0, 3.0)), ("sampler.p_inverted", 1.5), ("episode.length_s", 0.0),
+    ("episode.workspace_hi", (8.0, 8.0, 0.0)), ("sampler.height", (0.5, 9.0)), ("sampler.region_xy", 9.0),
     ("randomize", {"m_l": 1.2}), ("randomize", {"nope": 0.1}), ("dynamics", {"m_x": 1.0}),
-    ("eps_inverted_start", 10.0), ("eps_inverted_start", 190.0),
 ])
-def test_config_refuses_invalid_values_naming_the_field(field, value):
-    with pytest.raises(ValueError, match=field):
-        CFG.replace(**{field: value})
+def test_config_refuses_invalid_values_naming_the_field(path, value):
+    with pytest.raises(ConfigError) as e:
+        config.override(CFG, path, value)
+    assert str(e.value).startswith(path + ": "), str(e.value)
+    assert e.value.field == path
+    # in a run's config the same value is refused under env.
+    with pytest.raises(ConfigError) as e:
+        config.override(config.TrainConfig(), "env." + path, value)
+    assert str(e.value).startswith("env." + path + ": "), str(e.value)
+
+
+def test_config_groups_refuse_invalid_values_when_built_directly():
+    with pytest.raises(ConfigError) as e:
+        TraversalConfig(L=-1)
+    assert str(e.value) == "L: must be a finite number > 0, got -1"
+    for build, field in ((lambda: RewardConfig(r_bound=-1.0), "r_bound"),
+                         (lambda: EpisodeConfig(length_s=0.0), "length_s"),
+                         (lambda: smp.SamplerConfig(height=(3.0, 0.5)), "height"),
+                         (lambda: ob.ObservationConfig(k_v=(5.0, -5.0, 5.0)), "k_v")):
+        with pytest.raises(ConfigError) as e:
+            build()
+        assert str(e.value).startswith(field + ": "), str(e.value)
+    assert issubclass(ConfigError, ValueError)
 
 
 def test_config_refuses_unknown_field_and_accepts_overrides():
-    with pytest.raises(ValueError, match="lambda_9"):
-        CFG.replace(lambda_9=1.0)
-    c = CFG.replace(L=0.5, dynamics={"m_l": 0.05}, randomize={})
-    assert c.L == 0.5 and float(c.dynamics_params().m_l) == pytest.approx(0.05) and c.randomize == ()
-    assert hash(c) == hash(CFG.replace(L=0.5, dynamics={"m_l": 0.05}, randomize={}))
+    with pytest.raises(ConfigError, match="^lambda_9: unknown config field"):
+        config.override(CFG, "lambda_9", 1.0)
+    with pytest.raises(ConfigError, match="^lambda_9: unknown config field"):
+        config.apply_overrides(CFG, ["lambda_9=1"])
+    with pytest.raises(ConfigError, match=r"^obs_height: unknown config field \(now env\.obs\.height\)"):
+        config.apply_overrides(CFG, ["obs_height=true"])
+    with pytest.raises(ConfigError, match="unknown field"):
+        config.from_dict(EnvConfig, {"reward": {"lambda_9": 1.0}})
+    c = config.apply_overrides(CFG, ["L=0.5", 'dynamics={"m_l": 0.05}', "randomize={}"])  # L: a unique leaf name
+    assert c.traversal.L == 0.5 and float(c.dynamics_params().m_l) == pytest.approx(0.05) and c.randomize == ()
+    assert c == dataclasses.replace(CFG, traversal=TraversalConfig(L=0.5), dynamics={"m_l": 0.05}, randomize={})
+    assert hash(c) == hash(config.override(config.override(with_(CFG, traversal__L=0.5), "dynamics", {"m_l": 0.05}),
+                                           "randomize", {}))
 
 
 def test_config_json_round_trip():
-    import json
-
-    c = CFG.replace(L=0.6, dynamics={"omega_max": [8.0, 8.0, 3.0]}, hdss=hdss.HDSSConfig(n_candidates=2))
-    back = EnvConfig.from_dict(json.loads(json.dumps(c.to_dict())))
-    assert back == c
+    c = dataclasses.replace(with_(CFG, traversal__L=0.6, obs__frame="heading", reward__progress=0.5,
+                                  episode__waypoint_timeout_s=2.0, sampler__height=(0.6, 2.5)),
+                            dynamics={"omega_max": [8.0, 8.0, 3.0]}, hdss=hdss.HDSSConfig(n_candidates=2))
+    back = config.from_dict(EnvConfig, json.loads(json.dumps(config.to_dict(c))))
+    assert back == c and back != CFG
 
 
 # ----------------------------------------------------------------------------- reward terms
@@ -119,7 +166,7 @@ def test_each_reward_term_logged_and_summed_in_step():
 
 
 def crossing(offset_y=0.0, roll_deg=0.0, backwards=False, inverted_gate=False, yaw_deg=30.0, step=step_1,
-             reset=reset_1, clock=0):
+             reset=reset_1):
     """One step across a gate at (1, 2, 2) with heading yaw_deg: start 1 cm before the plane
     moving 2 m/s along x_T (or 1 cm after it moving -x_T), offset_y along y_T, body rolled
     about x_T by roll_deg relative to the gate frame. Returns the stepped state."""
@@ -132,7 +179,6 @@ def crossing(offset_y=0.0, roll_deg=0.0, backwards=False, inverted_gate=False, y
     rot_B = so3.rot_z(yaw) @ so3.rot_x(jnp.float32(math.radians(roll_deg)))
     s = scripted(reset(jax.random.PRNGKey(1)), x_q, sign * 2.0 * x_t, rot_B, wp, gate,
                  next_pos=wp + 2.0 * x_t, next_rot=gate)
-    s = s.replace(pipeline_state=s.pipeline_state.replace(clock=jnp.int32(clock)))
     return step(s, jnp.asarray(HOVER_ACTION)), s
 
 
@@ -199,8 +245,8 @@ def test_observation_layout_and_scaling():
     ps = s.pipeline_state.replace(
         sys=sys, wp_pos=jnp.array([[5.0, 2.0, 3.0], [1.0, 6.0, 6.0]]), wp_rot=jnp.stack([gate, jnp.eye(3)]),
         prev_action=jnp.array([0.1, 0.2, 0.3, 0.4]))
-    o = np.asarray(observation(HOVER_CFG, ps))
-    assert o.shape == (OBS_SIZE,) == (37,)
+    o = np.asarray(observe(HOVER_CFG, ps))
+    assert o.shape == (HOVER_CFG.observation_size,) == (HOVER_ENV.observation_size,) == (37,)
     np.testing.assert_allclose(o[0:3], [4.0 / 4, 0.0, 0.0], atol=1e-6)  # (4, 0, 0) / k_q
     np.testing.assert_allclose(o[3:6], [0.0, 4.0 / 4, 3.0 / 3], atol=1e-6)  # (0, 4, 3) / k_q
     np.testing.assert_allclose(o[6:9], [0.1, -0.2, 0.4], atol=1e-6)  # v_q / 5
@@ -213,7 +259,7 @@ def test_observation_layout_and_scaling():
 
 
 def test_heading_frame_observation():
-    """``obs_frame="heading"``: the layout test's state (gate heading +y_W, psi = 90 deg) by
+    """``obs.frame = "heading"``: the layout test's state (gate heading +y_W, psi = 90 deg) by
     hand: world vectors turned by rot_z(-90 deg), (x, y, z) -> (y, -x, z), R_T^W -> identity,
     R_B^T and x_l^B as in the world frame. Then the same scene turned about z_W by 37 deg
     (positions, velocities, attitudes, gates) gives the same observation, and the world
@@ -234,8 +280,8 @@ def test_heading_frame_observation():
                                         wp_rot=jnp.asarray(Rz[None] @ wp_rot, jnp.float32),
                                         prev_action=jnp.array([0.1, 0.2, 0.3, 0.4]))
 
-    cfg_h = HOVER_CFG.replace(obs_frame="heading")
-    world, head = np.asarray(observation(HOVER_CFG, scene(0.0))), np.asarray(observation(cfg_h, scene(0.0)))
+    cfg_h = with_(HOVER_CFG, obs__frame="heading")
+    world, head = np.asarray(observe(HOVER_CFG, scene(0.0))), np.asarray(observe(cfg_h, scene(0.0)))
     np.testing.assert_allclose(head[0:3], [0.0, -1.0, 0.0], atol=1e-6)  # (4, 0, 0) -> (0, -4, 0), / k_q
     np.testing.assert_allclose(head[3:6], [1.0, 0.0, 1.0], atol=1e-6)  # (0, 4, 3) -> (4, 0, 3)
     np.testing.assert_allclose(head[6:9], [-0.2, -0.1, 0.4], atol=1e-6)  # v_q (0.5, -1, 2) -> (-1, -0.5, 2), / 5
@@ -243,105 +289,73 @@ def test_heading_frame_observation():
     np.testing.assert_allclose(head[21:24], [-0.2, -0.1, 0.4], atol=1e-5)  # v_l (rigid, = v_q)
     np.testing.assert_allclose(head[24:33], np.eye(3).reshape(9), atol=1e-6)
     np.testing.assert_allclose(head[33:37], world[33:37])
-    turned = np.asarray(observation(cfg_h, scene(math.radians(37.0))))
+    turned = np.asarray(observe(cfg_h, scene(math.radians(37.0))))
     np.testing.assert_allclose(turned, head, atol=2e-5)
-    assert np.abs(np.asarray(observation(HOVER_CFG, scene(math.radians(37.0)))) - world).max() > 0.1
-    with pytest.raises(ValueError, match="obs_frame"):
-        EnvConfig(obs_frame="body")
+    assert np.abs(np.asarray(observe(HOVER_CFG, scene(math.radians(37.0)))) - world).max() > 0.1
+    # observation.heading_frame: rot_z of the gate's heading, psi = 90 deg here; 0 for a vertical x_T
+    np.testing.assert_allclose(ob.heading_frame(gate), so3.rot_z(jnp.float32(math.pi / 2)), atol=1e-6)
+    np.testing.assert_allclose(ob.heading_frame(jnp.asarray(X_T_UP)), np.eye(3), atol=1e-6)
+    with pytest.raises(ConfigError, match="^frame: "):
+        ob.ObservationConfig(frame="body")
+    with pytest.raises(ConfigError, match="^obs.frame: "):
+        with_(HOVER_CFG, obs__frame="body")
 
 
 def test_height_observation_appends_the_height_above_the_floor():
-    """``obs_height``: the layout test's state at z_q = 3 m gives the same 37 values and a
+    """``obs.height``: the layout test's state at z_q = 3 m gives the same 37 values and a
     38th, (3 - 0.1) / 3 = 0.9667 (workspace floor 0.1 m, k_q[2] = 3 m); at z_q = 0.4 m,
     0.1; the env reports 38 observations; a non-boolean value is refused."""
     s = reset_1(jax.random.PRNGKey(2)).pipeline_state
-    cfg_z = HOVER_CFG.replace(obs_height=True)
+    cfg_z = with_(HOVER_CFG, obs__height=True)
     for z, want in ((3.0, 2.9 / 3.0), (0.4, 0.1)):
         sys = dyn.make_state(P, np.array([1.0, 2.0, z]), v_q=[0.5, -1.0, 2.0])
         ps = s.replace(sys=sys)
-        base, o = np.asarray(observation(HOVER_CFG, ps)), np.asarray(observation(cfg_z, ps))
+        base, o = np.asarray(observe(HOVER_CFG, ps)), np.asarray(observe(cfg_z, ps))
         assert o.shape == (38,)
         np.testing.assert_array_equal(o[:37], base)
         assert o[37] == pytest.approx(want, abs=1e-6)
     assert AsterEnv(cfg_z).observation_size == 38 and HOVER_ENV.observation_size == 37
-    with pytest.raises(ValueError, match="obs_height"):
-        EnvConfig(obs_height="yes")
-
-
-def test_next_rot_observation_appends_the_frame_of_the_gate_after_next():
-    """``obs_next_rot``: the layout test's gates (current x_T = +y_W; next: rot_x(180 deg),
-    an inverted gate facing +x_W) by hand. World frame: 9 more values after the 38,
-    vec(rot_x(pi)) = (1, 0, 0, 0, -1, 0, 0, 0, -1), the 38 unchanged; heading frame (psi =
-    90 deg): H^T rot_x(pi) = rot_z(-90 deg) rot_x(pi), rows (0, -1, 0), (-1, 0, 0), (0, 0, -1).
-    The env reports 47 observations; a non-boolean value is refused."""
-    s = reset_1(jax.random.PRNGKey(2)).pipeline_state
-    gate = so3.rot_z(jnp.float32(math.pi / 2))
-    ps = s.replace(sys=dyn.make_state(P, np.array([1.0, 2.0, 3.0]), v_q=[0.5, -1.0, 2.0]),
-                   wp_pos=jnp.array([[5.0, 2.0, 3.0], [1.0, 6.0, 6.0]]),
-                   wp_rot=jnp.stack([gate, so3.rot_x(jnp.float32(math.pi))]))
-    for frame, want in (("world", [1, 0, 0, 0, -1, 0, 0, 0, -1]), ("heading", [0, -1, 0, -1, 0, 0, 0, 0, -1])):
-        cfg = HOVER_CFG.replace(obs_frame=frame, obs_height=True)
-        base, o = np.asarray(observation(cfg, ps)), np.asarray(observation(cfg.replace(obs_next_rot=True), ps))
-        assert o.shape == (47,)
-        np.testing.assert_array_equal(o[:38], base)
-        np.testing.assert_allclose(o[38:], want, atol=1e-6)
-    assert AsterEnv(HOVER_CFG.replace(obs_next_rot=True)).observation_size == 46
-    assert AsterEnv(HOVER_CFG.replace(obs_height=True, obs_next_rot=True)).observation_size == 47
-    with pytest.raises(ValueError, match="obs_next_rot"):
-        EnvConfig(obs_next_rot=1)
-
-
-def test_rates_observation_appends_the_body_rates_over_their_limits_last():
-    """``obs_rates``: body rates (2, -5, 1.5) rad/s enter, after every other block, as
-    omega / omega_max = (0.2, -0.5, 0.5) (omega_max = [10, 10, 3]), in either frame (body
-    frame); the first values are the observation without it; sizes and block ends add 3."""
-    s = reset_1(jax.random.PRNGKey(4)).pipeline_state
-    ps = s.replace(sys=s.sys.replace(omega=jnp.array([2.0, -5.0, 1.5], jnp.float32)))
-    for frame in ("world", "heading"):
-        for extra in ({}, {"obs_height": True}, {"obs_height": True, "obs_next_rot": True}):
-            cfg = HOVER_CFG.replace(obs_frame=frame, **extra)
-            base, o = np.asarray(observation(cfg, ps)), np.asarray(observation(cfg.replace(obs_rates=True), ps))
-            assert o.shape == (base.size + 3,)
-            np.testing.assert_array_equal(o[:-3], base)
-            np.testing.assert_allclose(o[-3:], [0.2, -0.5, 0.5], atol=1e-6)
-    assert HOVER_CFG.replace(obs_rates=True).observation_prefixes == (37, 40)
-    assert HOVER_CFG.replace(obs_height=True, obs_rates=True).observation_prefixes == (37, 38, 41)
-    assert HOVER_CFG.replace(obs_height=True, obs_next_rot=True, obs_rates=True).observation_prefixes == (37, 38, 47, 50)
-    assert HOVER_CFG.replace(obs_height=True, obs_next_rot=True).observation_prefixes == (37, 38, 47)
-    assert AsterEnv(HOVER_CFG.replace(obs_height=True, obs_rates=True)).observation_size == 41
-    with pytest.raises(ValueError, match="obs_rates"):
-        EnvConfig(obs_rates=1)
+    assert cfg_z.observation_size == cfg_z.obs.size == 38 and cfg_z.obs.prefixes == (37, 38)
+    with pytest.raises(ConfigError, match="^height: "):
+        ob.ObservationConfig(height="yes")
+    with pytest.raises(ConfigError, match="^obs.height: "):
+        with_(HOVER_CFG, obs__height="maybe")
 
 
 def test_expert_mask_is_inverted_gate_or_upside_down_body():
-    """``AsterEnv.expert_mask``: True when the current waypoint (not the next) is inverted or
-    the body's thrust axis points below the horizontal, in both observation frames, for a
-    gate heading 130 deg and bodies tilted 0, 80, 100 and 180 deg about a horizontal axis."""
+    """``env.inverted_flight(cfg)`` (``AsterEnv.expert_mask``): True when the current waypoint
+    (not the next) is inverted or the body's thrust axis points below the horizontal, in both
+    observation frames (with and without the height), for a gate heading 130 deg and bodies
+    tilted 0, 80, 100 and 180 deg about a horizontal axis."""
     s = reset_1(jax.random.PRNGKey(2)).pipeline_state
     up = tr.waypoint_rot(jnp.float32(math.radians(130.0)), jnp.asarray(False))
     inv = tr.waypoint_rot(jnp.float32(math.radians(130.0)), jnp.asarray(True))
     axis = np.array([0.6, 0.8, 0.0])
     for frame in ("world", "heading"):
-        cfg = HOVER_CFG.replace(obs_frame=frame)
-        for tilt_deg, down in ((0.0, False), (80.0, False), (100.0, True), (180.0, True)):
-            quat = so3.quat_exp(jnp.asarray(axis * math.radians(tilt_deg), jnp.float32))
-            body = s.replace(sys=s.sys.replace(quat=quat))
-            got = [bool(AsterEnv.expert_mask(observation(cfg, body.replace(wp_rot=jnp.stack([a, b])))))
-                   for a, b in ((up, up), (up, inv), (inv, up), (inv, inv))]
-            assert got == [down, down, True, True], (frame, tilt_deg)
-    obs = jnp.stack([observation(HOVER_CFG, s.replace(wp_rot=jnp.stack([r, up]))) for r in (up, inv, up)])
-    np.testing.assert_array_equal(np.asarray(AsterEnv.expert_mask(obs)), [False, True, False])
+        for height in (False, True):
+            cfg = with_(HOVER_CFG, obs__frame=frame, obs__height=height)
+            mask, env_mask = E.inverted_flight(cfg), AsterEnv(cfg).expert_mask
+            for tilt_deg, down in ((0.0, False), (80.0, False), (100.0, True), (180.0, True)):
+                quat = so3.quat_exp(jnp.asarray(axis * math.radians(tilt_deg), jnp.float32))
+                body = s.replace(sys=s.sys.replace(quat=quat))
+                obs = [observe(cfg, body.replace(wp_rot=jnp.stack([a, b])))
+                       for a, b in ((up, up), (up, inv), (inv, up), (inv, inv))]
+                assert [bool(mask(o)) for o in obs] == [down, down, True, True], (frame, height, tilt_deg)
+                assert [bool(env_mask(o)) for o in obs] == [down, down, True, True], (frame, height, tilt_deg)
+    mask = HOVER_ENV.expert_mask
+    obs = jnp.stack([observe(HOVER_CFG, s.replace(wp_rot=jnp.stack([r, up]))) for r in (up, inv, up)])
+    np.testing.assert_array_equal(np.asarray(mask(obs)), [False, True, False])
 
 
 # ----------------------------------------------------------------------------- episodes
 
 
 def test_waypoint_timeout_ends_a_stalled_episode_as_a_failure():
-    """``waypoint_timeout_s = 0.05``: hovering without a traversal, the episode ends at its
+    """``episode.waypoint_timeout_s = 0.05``: hovering without a traversal, the episode ends at its
     5th step, terminated (not truncated) with -r_bound and ``stalled`` = 1; the default has no
     such limit. A traversal restarts the count (the timer is the step of the last traversal)."""
     a = jnp.asarray(HOVER_ACTION)
-    env = AsterEnv(HOVER_CFG.replace(waypoint_timeout_s=0.05))
+    env = AsterEnv(with_(HOVER_CFG, episode__waypoint_timeout_s=0.05))
     step = jax.jit(env.step)
     s = jax.jit(env.reset)(jax.random.PRNGKey(3))
     for _ in range(4):
@@ -350,8 +364,8 @@ def test_waypoint_timeout_ends_a_stalled_episode_as_a_failure():
     s = step(s, a)
     assert float(s.done) == 1.0 and float(s.metrics["stalled"]) == 1.0 and float(s.info["truncation"]) == 0.0
     assert float(s.metrics["terminated"]) == 1.0 and float(s.metrics["crash"]) == 0.0
-    assert float(s.metrics["reward/crash"]) == -HOVER_CFG.r_bound
-    assert float(s.reward) == pytest.approx(-HOVER_CFG.r_bound + float(s.metrics["reward/smooth"]) + float(s.metrics["reward/safe"]))
+    assert float(s.metrics["reward/crash"]) == -HOVER_CFG.reward.r_bound
+    assert float(s.reward) == pytest.approx(-HOVER_CFG.reward.r_bound + float(s.metrics["reward/smooth"]) + float(s.metrics["reward/safe"]))
     base = jax.jit(AsterEnv(HOVER_CFG).step)
     s = jax.jit(AsterEnv(HOVER_CFG).reset)(jax.random.PRNGKey(3))
     for _ in range(5):
@@ -364,37 +378,14 @@ def test_waypoint_timeout_ends_a_stalled_episode_as_a_failure():
     through = ps.replace(sys=dyn.make_state(P, x_q, v_q=[1.0, 0.0, 0.0]), wp_rot=ps.wp_rot.at[0].set(jnp.eye(3)))
     s = base(s.replace(pipeline_state=through), a)
     assert float(s.metrics["traversals"]) == 1.0 and int(s.pipeline_state.t_wp) == int(s.pipeline_state.t) == 6
-    with pytest.raises(ValueError, match="waypoint_timeout_s"):
-        EnvConfig(waypoint_timeout_s=0.0)
-
-
-def test_miss_penalty_ends_an_episode_at_a_forward_crossing_that_is_not_a_traversal():
-    """``miss_penalty = 7``: one step through the gate plane (the traversal tests' crossing)
-    0.8 m from the centre (outside L = 0.75 m) or rolled 30 deg (over eps_theta) ends the
-    episode, terminated, with reward/crash = -7 and ``missed`` = 1; at 1.6 m (outside
-    miss_radius = 1.5 m), backwards, or as a traversal it does not; without the option (the
-    default) the same misses go on unpunished."""
-    env = AsterEnv(HOVER_CFG.replace(miss_penalty=7.0))
-    step, reset = jax.jit(env.step), jax.jit(env.reset)
-    for kwargs, missed in (({"offset_y": 0.8}, True), ({"roll_deg": 30.0}, True), ({"offset_y": 1.6}, False),
-                           ({"backwards": True, "offset_y": 0.8}, False), ({}, False), ({"offset_y": 0.7}, False)):
-        out, _ = crossing(step=step, reset=reset, **kwargs)
-        m = {k: float(v) for k, v in out.metrics.items()}
-        assert m["missed"] == float(missed) and float(out.done) == float(missed), kwargs
-        assert m["terminated"] == float(missed) and m["crash"] == 0.0, kwargs
-        assert m["reward/crash"] == (-7.0 if missed else 0.0), kwargs
-        assert m["traversals"] == float(not missed and kwargs in ({}, {"offset_y": 0.7})), kwargs
-        base, _ = crossing(**kwargs)
-        assert float(base.metrics["missed"]) == 0.0 and float(base.done) == 0.0, kwargs
-    for fields, name in (({"miss_penalty": -1.0}, "miss_penalty"), ({"miss_radius": 0.0}, "miss_radius"),
-                         ({"miss_penalty": 7.0, "miss_radius": 0.5}, "miss_radius")):
-        with pytest.raises(ValueError, match=name):
-            HOVER_CFG.replace(**fields)
-    assert HOVER_CFG.replace(L=2.0).miss_radius == 1.5  # a wide gate is fine while the option is off
+    with pytest.raises(ConfigError, match="^waypoint_timeout_s: "):
+        EpisodeConfig(waypoint_timeout_s=0.0)
+    with pytest.raises(ConfigError, match="^episode.waypoint_timeout_s: "):
+        with_(HOVER_CFG, episode__waypoint_timeout_s=-1.0)
 
 
 def test_truncation_reports_final_obs_and_fresh_start():
-    env = AsterEnv(HOVER_CFG.replace(episode_length_s=0.05))  # 5 steps
+    env = AsterEnv(with_(HOVER_CFG, episode__length_s=0.05))  # 5 steps
     step = jax.jit(env.step)
     s = jax.jit(env.reset)(jax.random.PRNGKey(3))
     first = np.asarray(s.obs)
@@ -426,7 +417,7 @@ def test_crash_terminates_without_truncation():
 
 
 def test_successive_resets_of_one_env_differ_with_hdss():
-    env = AsterEnv(CFG.replace(episode_length_s=0.02))  # 2 steps: reset every other step
+    env = AsterEnv(with_(CFG, episode__length_s=0.02))  # 2 steps: reset every other step
     step = jax.jit(env.step)
     s = jax.jit(env.reset)(jax.random.PRNGKey(5))
     starts, hdss_flags = [np.asarray(s.obs)], [bool(s.pipeline_state.is_hdss)]
@@ -443,7 +434,7 @@ def test_successive_resets_of_one_env_differ_with_hdss():
 
 
 def test_vmapped_sparse_reset_equals_per_env_reset():
-    env = AsterEnv(HOVER_CFG.replace(episode_length_s=0.03, p_inverted=0.5))
+    env = AsterEnv(with_(HOVER_CFG, episode__length_s=0.03, sampler__p_inverted=0.5))
     n, T = 8, 10
     keys = jax.random.split(jax.random.PRNGKey(6), n)
     acts = jax.random.uniform(jax.random.PRNGKey(7), (T, n, 4), minval=-1, maxval=1)
@@ -465,7 +456,7 @@ def test_vmapped_sparse_reset_equals_per_env_reset():
 
 
 def test_nested_vmap_equals_flat_vmap():
-    env = AsterEnv(HOVER_CFG.replace(episode_length_s=0.02))
+    env = AsterEnv(with_(HOVER_CFG, episode__length_s=0.02))
     keys = jax.random.split(jax.random.PRNGKey(9), 6)
     acts = jax.random.uniform(jax.random.PRNGKey(10), (3, 6, 4), minval=-1, maxval=1)
 
@@ -517,7 +508,7 @@ def test_brax_ppo_train_runs_on_the_env():
 
     # Hover-only resets keep the compile short (the same PPO run with the default HDSS resets
     # passes too, but compiles HDSS into four programs: ~4 min on a loaded 2-core machine).
-    env = AsterEnv(HOVER_CFG.replace(episode_length_s=1.0))
+    env = AsterEnv(with_(HOVER_CFG, episode__length_s=1.0))
     progress = []
     make_policy, params, metrics = brax_ppo.train(
         environment=env, num_timesteps=4096, episode_length=100, wrap_env_fn=wrap_for_brax_training,
@@ -535,60 +526,10 @@ def test_brax_ppo_train_runs_on_the_env():
     assert a.shape == (1, 4) and np.all(np.abs(np.asarray(a)) <= 1.0)
 
 
-def test_p_inverted_after_seed_sets_the_waypoint_after_an_hdss_seed():
-    """Off by default. With p_inverted = 0 and p_inverted_after_seed = 1 every HDSS-seeded
-    reset has an upright current waypoint and an inverted next one; hover resets (whose
-    queue is drawn from the hover position) keep p_inverted = 0 for both."""
-    env = AsterEnv(EnvConfig(p_inverted=0.0, p_inverted_after_seed=1.0))
-    st = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), 256)).pipeline_state
-    z0, z1 = np.asarray(st.wp_rot[:, 0, 2, 2]), np.asarray(st.wp_rot[:, 1, 2, 2])
-    hd = np.asarray(st.is_hdss)
-    assert 0.8 < hd.mean() < 0.97  # the composite mix, 90 % HDSS
-    assert np.all(z0 > 0.99)
-    assert np.all(z1[hd] < -0.99) and np.all(z1[~hd] > 0.99)
-    base = AsterEnv(EnvConfig(p_inverted=0.0))
-    st0 = jax.jit(jax.vmap(base.reset))(jax.random.split(jax.random.PRNGKey(5), 256)).pipeline_state
-    assert np.all(np.asarray(st0.wp_rot[:, :, 2, 2]) > 0.99)
-    with pytest.raises(ValueError, match="p_inverted_after_seed"):
-        EnvConfig(p_inverted_after_seed=1.5)
-
-
-def test_attitude_shaping_is_off_by_default_and_a_potential_difference_when_on():
-    from aster_jax.env import attitude_potential
-
-    cfg = HOVER_CFG.replace(shaping_attitude=5.0, shaping_sigma=1.0)
-    gate = so3.rot_z(jnp.float32(0.0))
-    # 90 deg off the gate's attitude, 0.5 m from it: 5 * (1 - 1/2) * exp(-0.5) = 1.51633
-    phi = attitude_potential(cfg, jnp.array([0.5, 0.0, 2.0]), so3.rot_x(jnp.float32(math.pi / 2)),
-                             jnp.array([0.0, 0.0, 2.0]), gate)
-    assert float(phi) == pytest.approx(5.0 * 0.5 * math.exp(-0.5), rel=1e-5)
-    env_on, env_off = AsterEnv(cfg), HOVER_ENV
-    s_on = jax.jit(env_on.reset)(jax.random.PRNGKey(4))
-    s_off = jax.jit(env_off.reset)(jax.random.PRNGKey(4))
-    a = jnp.array([0.2, 0.3, -0.1, 0.0])
-    n_on, n_off = jax.jit(env_on.step)(s_on, a), jax.jit(env_off.step)(s_off, a)
-    assert float(n_off.metrics["reward/shaping"]) == 0.0
-    ps0, ps1 = s_on.pipeline_state, n_on.pipeline_state
-    expected = (attitude_potential(cfg, ps1.sys.x_q, so3.quat_to_rot(ps1.sys.quat), ps1.wp_pos[0], ps1.wp_rot[0])
-                - attitude_potential(cfg, ps0.sys.x_q, so3.quat_to_rot(ps0.sys.quat), ps0.wp_pos[0], ps0.wp_rot[0]))
-    assert float(n_on.metrics["reward/shaping"]) == pytest.approx(float(expected), abs=1e-6)
-    assert float(n_on.reward - n_off.reward) == pytest.approx(float(expected), abs=1e-5)  # same draws otherwise
-    # A termination loses the whole potential: push the quadrotor under the floor.
-    low = s_on.replace(pipeline_state=ps0.replace(sys=ps0.sys.replace(x_q=ps0.sys.x_q.at[2].set(0.101),
-                                                                       v_q=jnp.array([0.0, 0.0, -5.0]))))
-    n_low = jax.jit(env_on.step)(low, a)
-    assert float(n_low.metrics["crash"]) == 1.0
-    phi_low = attitude_potential(cfg, low.pipeline_state.sys.x_q, so3.quat_to_rot(ps0.sys.quat), ps0.wp_pos[0],
-                                 ps0.wp_rot[0])
-    assert float(n_low.metrics["reward/shaping"]) == pytest.approx(-float(phi_low), abs=1e-6)
-    with pytest.raises(ValueError, match="shaping_attitude"):
-        HOVER_CFG.replace(shaping_attitude=-1.0)
-
-
 def test_progress_shaping_pays_the_distance_closed_toward_the_current_gate():
-    """``shaping_progress``: lambda times the distance to the waypoint that was current before
+    """``reward.progress``: lambda times the distance to the waypoint that was current before
     the step, minus the distance after it; by hand for a 1 m/s approach along x."""
-    cfg = HOVER_CFG.replace(shaping_progress=2.0)
+    cfg = with_(HOVER_CFG, reward__progress=2.0)
     env_on, env_off = AsterEnv(cfg), HOVER_ENV
     s_on = jax.jit(env_on.reset)(jax.random.PRNGKey(4))
     s_off = jax.jit(env_off.reset)(jax.random.PRNGKey(4))
@@ -607,97 +548,44 @@ def test_progress_shaping_pays_the_distance_closed_toward_the_current_gate():
     assert expected == pytest.approx(2.0 * 0.01, abs=2e-4)  # 1 m/s for 10 ms, closing head-on
     assert float(n_off.metrics["reward/shaping"]) == 0.0
     assert float(n_on.reward - n_off.reward) == pytest.approx(expected, abs=1e-5)
-    with pytest.raises(ValueError, match="shaping_progress"):
-        HOVER_CFG.replace(shaping_progress=-1.0)
+    with pytest.raises(ConfigError, match="^reward.progress: "):
+        with_(HOVER_CFG, reward__progress=-1.0)
 
 
-def test_floor_shaping_costs_in_proportion_to_the_payload_depth_into_the_margin():
-    """``shaping_floor``: hovering at rest with the payload hanging 0.4 m below, by hand:
-    payload 0.05 m above the floor (z_l = 0.15, floor 0.1) costs 1.5 * (0.3 - 0.05) / 0.3 =
-    1.25 per step; 0.30 m above it, nothing; 0.20 m above, 0.5. One 10 ms hover step
-    moves the payload by well under a millimetre, hence the tolerance."""
-    cfg = HOVER_CFG.replace(shaping_floor=1.5)
-    env_on = AsterEnv(cfg)
-    s0 = jax.jit(env_on.reset)(jax.random.PRNGKey(4))
-    step_on = jax.jit(env_on.step)
-    for above, want in ((0.05, 1.25), (0.30, 0.0), (0.20, 0.5), (1.5, 0.0)):
-        sys = dyn.make_state(P, jnp.array([0.0, 0.0, 0.1 + above + 0.4]))
-        assert float(sys.x_l[2]) == pytest.approx(0.1 + above, abs=1e-6)
-        s = s0.replace(pipeline_state=s0.pipeline_state.replace(sys=sys))
-        on = step_on(s, jnp.asarray(HOVER_ACTION))
-        off = step_1(s.replace(pipeline_state=s.pipeline_state), jnp.asarray(HOVER_ACTION))
-        assert float(on.metrics["reward/shaping"]) == pytest.approx(-want, abs=0.005)
-        assert float(on.reward - off.reward) == pytest.approx(-want, abs=0.005)
-    with pytest.raises(ValueError, match="shaping_floor"):
-        HOVER_CFG.replace(shaping_floor=-1.0)
-    with pytest.raises(ValueError, match="floor_margin"):
-        HOVER_CFG.replace(floor_margin=0.0)
-
-
-def test_inverted_tolerance_curriculum_shrinks_linearly_and_only_for_inverted_training_gates():
-    from aster_jax.env import eps_for_waypoint
-
-    cfg = HOVER_CFG.replace(eps_inverted_start=180.0, eps_curriculum_steps=100)
-    inv, up = so3.rot_x(jnp.float32(math.pi)), jnp.eye(3)
-    # eps = 25 + (180 - 25) (1 - clock / 100): 180, 102.5, 71.5, 25, 25 deg
-    for clock, want in [(0, 180.0), (50, 102.5), (70, 71.5), (100, 25.0), (10**6, 25.0)]:
-        assert float(eps_for_waypoint(cfg, inv, jnp.int32(clock))) == pytest.approx(want, abs=1e-4)
-        assert float(eps_for_waypoint(cfg, up, jnp.int32(clock))) == 25.0
-    assert float(eps_for_waypoint(HOVER_CFG, inv, jnp.int32(0))) == 25.0  # off by default
-    with pytest.raises(ValueError, match="eps_curriculum_steps"):
-        HOVER_CFG.replace(eps_inverted_start=90.0)
-
-    env = AsterEnv(cfg)
-    step, reset = jax.jit(env.step), jax.jit(env.reset)
-    # An inverted gate crossed 100 deg off (roll 80 deg from upright): counted while eps > 100.
-    for clock, want in [(0, 1.0), (50, 1.0), (70, 0.0), (100, 0.0)]:
-        out, _ = crossing(inverted_gate=True, roll_deg=80.0, step=step, reset=reset, clock=clock)
-        assert float(out.metrics["inverted_traversals"]) == want, clock
-        assert float(out.metrics["inverted_traversals_strict"]) == 0.0
-        assert int(out.pipeline_state.clock) == clock + 1
-    # Within eps_theta it is also a strict traversal; an upright gate 30 deg off never counts.
-    out, _ = crossing(inverted_gate=True, roll_deg=170.0, step=step, reset=reset, clock=0)
-    assert float(out.metrics["inverted_traversals_strict"]) == 1.0
-    out, _ = crossing(roll_deg=30.0, step=step, reset=reset, clock=0)
-    assert float(out.metrics["traversals"]) == 0.0
-    # Evaluation (track mode) keeps eps_theta whatever the clock.
-    track_env = AsterEnv(cfg, track=tr.named_track("ribbon"))
-    out, _ = crossing(inverted_gate=True, roll_deg=80.0, step=jax.jit(track_env.step),
-                      reset=jax.jit(track_env.reset), clock=0)
-    assert float(out.metrics["traversals"]) == 0.0
-    # The clock runs on across an episode end (truncation after 1 step).
-    short = AsterEnv(cfg.replace(episode_length_s=0.01))
-    s = jax.jit(short.reset)(jax.random.PRNGKey(2))
-    s = s.replace(pipeline_state=s.pipeline_state.replace(clock=jnp.int32(41)))
-    s = jax.jit(short.step)(s, jnp.asarray(HOVER_ACTION))
-    assert float(s.done) == 1.0 and int(s.pipeline_state.t) == 0 and int(s.pipeline_state.clock) == 42
-
-
-def test_track_start_resets_hover_one_metre_behind_the_first_waypoint():
-    """``p_track_start``: that share of training resets starts as an evaluation track does
-    (``Track.resolved_start``): hovering at rest 1 m behind waypoint 0 along its x_T, facing it."""
-    cfg = EnvConfig(hdss=hdss.HDSSConfig(hdss_fraction=0.0), p_track_start=0.4)
-    env = AsterEnv(cfg)
-    ps = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 512)).pipeline_state
-    wp, rot = np.asarray(ps.wp_pos[:, 0]), np.asarray(ps.wp_rot[:, 0])
-    behind = np.linalg.norm((np.asarray(ps.sys.x_q) - wp)[:, :2], axis=1)  # horizontally
-    ts = np.nonzero((np.abs(behind - 1.0) < 1e-4) & np.all(np.asarray(ps.sys.v_q) == 0.0, axis=1))[0]
-    assert 0.33 < ts.size / 512 < 0.47, ts.size  # binomial(512, 0.4): sd 0.022
+def test_track_start_hovers_one_metre_behind_the_waypoint_facing_it():
+    """``env.track_start`` (the expert's cases start with it) starts as an evaluation track does
+    (``Track.resolved_start``): hovering at rest 1 m behind the waypoint along its horizontal
+    x_T, facing it, with the hover action; raised where the payload would hang less than 0.2 m
+    above the floor (this system's cable length), and kept 0.2 m inside the workspace."""
+    n = 256
+    k_wp, k_par = jax.random.split(jax.random.PRNGKey(4))
+    wp, rot = jax.vmap(lambda k: smp.sample_first_waypoint(k, CFG.sampler))(jax.random.split(k_wp, n))
+    params = jax.vmap(lambda k: dyn.randomize(k, CFG.dynamics_params(), dict(CFG.randomize)))(
+        jax.random.split(k_par, n))
+    lo, hi = jnp.asarray(CFG.episode.workspace_lo), jnp.asarray(CFG.episode.workspace_hi)
+    start_fn = jax.jit(jax.vmap(E.track_start, in_axes=(0, 0, 0, None, None)))
+    sys, a_prev = start_fn(params, wp, rot, lo, hi)
+    wp, rot, l_cable = np.asarray(wp), np.asarray(rot), np.asarray(params.l)
+    np.testing.assert_allclose(a_prev, jax.vmap(dyn.hover_action)(params), atol=1e-7)
     raised = 0
-    for j in ts[:64]:
+    for j in range(n):
         track = tr.Track(name="t", pos=wp[j][None].astype(float), rot=rot[j][None].astype(float))
         start, yaw = track.resolved_start()
-        # at the waypoint's height, or higher where the payload would hang < 0.2 m above the floor
-        floor = 0.1 + float(ps.params.l[j]) + 0.2
+        assert np.linalg.norm((start - wp[j])[:2]) == pytest.approx(1.0, abs=1e-5)
+        floor = 0.1 + float(l_cable[j]) + E.HOVER_START_CLEARANCE
         raised += start[2] < floor
-        np.testing.assert_allclose(ps.sys.x_q[j], [start[0], start[1], max(start[2], floor)], atol=1e-5)
-        R = np.asarray(so3.quat_to_rot(ps.sys.quat[j]))
-        np.testing.assert_allclose(R, np.asarray(so3.rot_z(yaw)), atol=1e-5)
-        np.testing.assert_allclose(ps.sys.v_q[j], 0.0, atol=1e-7)
-        np.testing.assert_allclose(ps.sys.x_l[j], np.asarray(ps.sys.x_q[j]) - [0, 0, float(ps.params.l[j])], atol=1e-5)
-        assert not bool(ps.is_hdss[j])
-    assert 0 < raised < 16  # first waypoints below 0.7 m (+-0.08): about 8 % of U(0.5, 3)
-    inv = rot[ts, 2, 2] < 0  # first waypoints keep the sampler's share of inverted ones
-    assert 0.15 < inv.mean() < 0.45
-    with pytest.raises(ValueError, match="p_track_start"):
-        EnvConfig(p_track_start=1.5)
+        np.testing.assert_allclose(sys.x_q[j], [start[0], start[1], max(start[2], floor)], atol=1e-5)
+        R = np.asarray(so3.quat_to_rot(sys.quat[j]))
+        np.testing.assert_allclose(R, np.asarray(so3.rot_z(jnp.float32(yaw))), atol=1e-5)
+        np.testing.assert_allclose(sys.v_q[j], 0.0, atol=1e-7)
+        np.testing.assert_allclose(sys.x_l[j], np.asarray(sys.x_q[j]) - [0, 0, float(l_cable[j])], atol=1e-5)
+    assert 5 < raised < 45  # first waypoints below 0.7 m (+-0.08): about 8 % of U(0.5, 3)
+    assert 0.2 < np.mean(rot[:, 2, 2] < 0) < 0.4  # inverted first waypoints among them (p = 0.3)
+    # By hand: a vertical x_T falls back to +x_W (start 1 m behind along -x_W, yaw 0); a
+    # waypoint near the wall is clipped to 0.2 m inside it (x = -7.5 - 1 -> -7.8).
+    nominal = CFG.dynamics_params()
+    for pos, R, want in (([0.0, 1.0, 2.0], X_T_UP, [-1.0, 1.0, 2.0]),
+                         ([-7.5, 0.0, 2.0], jnp.eye(3), [-7.8, 0.0, 2.0])):
+        one, a = E.track_start(nominal, jnp.asarray(pos, jnp.float32), jnp.asarray(R, jnp.float32), lo, hi)
+        np.testing.assert_allclose(one.x_q, want, atol=1e-5)
+        np.testing.assert_allclose(so3.quat_to_rot(one.quat), np.eye(3), atol=1e-5)

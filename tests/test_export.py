@@ -6,7 +6,6 @@ import os
 import subprocess
 import sys
 import time
-from argparse import Namespace
 from pathlib import Path
 
 import jax
@@ -15,9 +14,11 @@ import numpy as np
 import pytest
 import torch
 
-from aster_jax import export, train
+from aster_jax import cli, export, rundir
+from aster_jax.config import ConfigError, EnvConfig, TrainConfig, to_dict
 from aster_jax.dynamics import DynamicsParams
-from aster_jax.networks import NetworkConfig, make_networks
+from aster_jax.networks import NetworkConfig, make_networks, widen_observation
+from aster_jax.observation import ObservationConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 TOL = 1e-5
@@ -34,13 +35,12 @@ def demo():
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory, demo):
-    """A demo policy saved like a finished run (RUN/policy) and exported with the CLI pieces."""
+    """A demo policy saved like a finished run (RUN/policy) and exported with the CLI
+    (``aster-jax export RUN --out DIR``)."""
     run = tmp_path_factory.mktemp("run")
-    train.save_policy(run / "policy", demo[0], demo[1])
+    rundir.save_policy(run / "policy", demo[0], demo[1])
     out = tmp_path_factory.mktemp("export")
-    parser = __import__("argparse").ArgumentParser()
-    export.add_export_arguments(parser)
-    assert export.run_export(parser.parse_args([str(run), "--out", str(out)])) == 0
+    assert cli.main(["export", str(run), "--out", str(out)]) == 0
     return run, out
 
 
@@ -115,10 +115,8 @@ def test_physical_input_folds_k_scaling_into_the_module(demo):
     np.testing.assert_array_equal(k[:9], [4, 4, 3, 4, 4, 3, 5, 5, 5])
     np.testing.assert_array_equal(k[18:24], [0.5, 0.5, 0.5, 5, 5, 5])
     np.testing.assert_array_equal(np.r_[k[9:18], k[24:]], np.ones(22))
-    from aster_jax.env import EnvConfig
-
     cfg = EnvConfig()
-    assert (export.K_Q, export.K_V, export.K_L) == (cfg.k_q, cfg.k_v, cfg.k_l)  # defaults in sync with env.py
+    assert (export.K_Q, export.K_V, export.K_L) == (cfg.obs.k_q, cfg.obs.k_v, cfg.obs.k_l)  # in sync with the env
     consts = export.task_constants(None)
     assert consts["T_max"] == pytest.approx(float(cfg.dynamics_params().T_max)) and consts["rate_hz"] == 100.0
     module = export.torch_policy(net, params)  # default: physical units (m, m/s)
@@ -141,8 +139,10 @@ def test_parity_on_10000_observations_half_from_env_rollouts(demo, rollout, expo
 @pytest.mark.slow
 def test_sidecar_layout_reproduces_the_env_observation(exported, rollout):
     """Rebuild the env's observation from its physical state with the sidecar's layout (indices,
-    row-major vec, scaling) and compare with what the env emitted."""
+    row-major vec, scaling) and compare with what the env emitted (the rollout's last
+    observations) and with ``env.observe`` of the same states."""
     from aster_jax import so3
+    from aster_jax.env import observe
 
     side = json.loads((exported[1] / "policy.json").read_text())
     last = rollout[1]
@@ -158,6 +158,8 @@ def test_sidecar_layout_reproduces_the_env_observation(exported, rollout):
         built[:, lo:hi] = physical[block["name"]].reshape(-1, hi - lo)  # C order: row-major
     env_obs = np.asarray(last.obs)
     np.testing.assert_allclose(built / side["observation"]["env_to_input"], env_obs, rtol=1e-5, atol=1e-5)
+    observed = np.asarray(jax.vmap(lambda s: observe(EnvConfig(), s))(ps))
+    np.testing.assert_allclose(built / side["observation"]["env_to_input"], observed, rtol=1e-5, atol=1e-5)
     # Column-major would not match: the rotation blocks are not symmetric.
     assert np.abs(np.einsum("nij->nji", physical["R_T^W"]).reshape(-1, 9) - env_obs[:, 24:33]).max() > 0.1
 
@@ -166,12 +168,12 @@ def _physical_blocks(R, x_q, v_q, x_l, v_l, wp_pos, wp_rot, a_prev, z_lo=None):
     """Every observation block by its export name, unscaled, each in its own frame (world
     vectors in W; rotations as (n, 3, 3) matrices): R (n, 3, 3) body to world, wp_pos (n, 2, 3)
     and wp_rot (n, 2, 3, 3) the next two gates, z_lo the workspace floor (m; None: no height
-    block). Written from the paper's definitions, not from ``env.observation``."""
+    block). Written from the paper's definitions, not from ``observation.py``."""
     R_T = wp_rot[:, 0]
     blocks = {
         "dx_q1": wp_pos[:, 0] - x_q, "dx_q2": wp_pos[:, 1] - x_q, "v_q": v_q, "v_l": v_l,
         "R_B^T": np.einsum("nji,njk->nik", R_T, R), "x_l^B": np.einsum("nji,nj->ni", R, x_l - x_q),
-        "R_T^W": R_T, "R_T2^W": wp_rot[:, 1], "a_prev": a_prev}
+        "R_T^W": R_T, "a_prev": a_prev}
     if z_lo is not None:
         blocks["h_q"] = (x_q[:, 2] - z_lo)[:, None]
     return blocks
@@ -190,18 +192,20 @@ def _random_rotations(rng, n):
 
 
 @pytest.mark.parametrize("obs_frame", ["world", "heading"])
-@pytest.mark.parametrize("obs_height,obs_next_rot", [(False, False), (True, False), (False, True), (True, True)])
-def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height, obs_next_rot):
-    """For all eight observation variants (world/heading frame, with or without the height and
-    the next gate's frame: 37, 38, 46, 47 values), rebuild ``env.observation`` from random
-    physical states with nothing but the export layout: its names, sizes and order, its frame
-    labels read as written (``H``/``H<-.`` = turned by H^T, H = rot_z(psi) of x_T's horizontal
-    part, computed here in NumPy), row-major rotations and ``observation_scale``'s divisors.
-    The env and the export list the blocks each on their own; this is where they must agree."""
+@pytest.mark.parametrize("obs_height", [False, True])
+def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height):
+    """For the four observation variants (world/heading frame, with or without the height:
+    37, 38 values), rebuild the env's observation (``env.observe`` of random physical states,
+    and ``observation.observe`` of the same quantities) with nothing but the export layout:
+    its names, sizes and order, its frame labels read as written (``H``/``H<-.`` = turned by
+    H^T, H = rot_z(psi) of x_T's horizontal part, computed here in NumPy), row-major
+    rotations and ``observation_scale``'s divisors. The layout is observation.py's; this is
+    where the sidecar's description of it must agree with what the env computes."""
+    from aster_jax import observation as ob
     from aster_jax.dynamics import SystemState
-    from aster_jax.env import AsterState, EnvConfig, observation
+    from aster_jax.env import AsterState, observe
 
-    cfg = EnvConfig(obs_frame=obs_frame, obs_height=obs_height, obs_next_rot=obs_next_rot)
+    cfg = EnvConfig(obs=ObservationConfig(frame=obs_frame, height=obs_height))
     n, rng = 64, np.random.default_rng(5)
     quat, R = _random_rotations(rng, n)
     _, wp_rot = _random_rotations(rng, 2 * n)
@@ -214,18 +218,21 @@ def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height, obs_ne
                       thrust=f32(np.zeros(n)), x_l=f32(x_l), v_l=f32(v_l), taut=jnp.ones(n, bool),
                       tension=f32(np.zeros(n)))
     state = AsterState(sys=sys, params=None, wp_pos=f32(wp_pos), wp_rot=f32(wp_rot), n_traversed=None,
-                       prev_action=f32(a_prev), t=None, t_limit=None, t_wp=None, rng=None, is_hdss=None,
-                       clock=None)
-    env_obs = np.asarray(jax.vmap(lambda s: observation(cfg, s))(state))
+                       prev_action=f32(a_prev), t=None, t_limit=None, t_wp=None, rng=None, is_hdss=None)
+    env_obs = np.asarray(jax.vmap(lambda s: observe(cfg, s))(state))
     assert env_obs.shape == (n, cfg.observation_size)
+    z_lo = cfg.episode.workspace_lo[2]
+    # observation.observe of the same quantities, R_B from the textbook formula (not so3)
+    obs_direct = np.asarray(jax.vmap(lambda *q: ob.observe(cfg.obs, ob.Quantities(*q, z_floor=z_lo)))(
+        *map(f32, (x_q, v_q, R, x_l, v_l, wp_pos, wp_rot, a_prev))))
 
-    physical = _physical_blocks(R, x_q, v_q, x_l, v_l, wp_pos, wp_rot, a_prev, z_lo=cfg.workspace_lo[2])
+    physical = _physical_blocks(R, x_q, v_q, x_l, v_l, wp_pos, wp_rot, a_prev, z_lo=z_lo)
     R_T = physical["R_T^W"]
     psi = np.arctan2(R_T[:, 1, 0], R_T[:, 0, 0])
     c, s = np.cos(psi), np.sin(psi)
     H = np.zeros((n, 3, 3))
     H[:, 0, 0], H[:, 0, 1], H[:, 1, 0], H[:, 1, 1], H[:, 2, 2] = c, -s, s, c, 1.0
-    layout = export.observation_layout(obs_frame, obs_height, obs_next_rot)
+    layout = export.observation_layout(cfg.obs)
     assert sum(size for _, size, *_ in layout) == cfg.observation_size
     built, lo = np.zeros((n, cfg.observation_size)), 0
     for name, size, frame, *_ in layout:
@@ -234,8 +241,9 @@ def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height, obs_ne
             value = np.einsum("nji,nj...->ni...", H, value)
         built[:, lo:lo + size] = value.reshape(n, size)  # C order: row-major
         lo += size
-    scale = export.observation_scale("physical", obs_height=obs_height, obs_next_rot=obs_next_rot)
+    scale = export.observation_scale("physical", cfg.obs)
     np.testing.assert_allclose(built / scale, env_obs, rtol=1e-5, atol=2e-5)
+    np.testing.assert_allclose(built / scale, obs_direct, rtol=1e-5, atol=2e-5)
     if obs_frame == "heading":  # the check can fail: the world-frame vectors differ
         assert np.abs(physical["dx_q1"] / export.K_Q - env_obs[:, :3]).max() > 0.1
 
@@ -258,7 +266,7 @@ def test_export_writes_state_dict_torchscript_sidecar_and_check_files(exported, 
     policy_dir = run / "policy"
     shell = subprocess.run("find . -type f -printf '%P\\n' | LC_ALL=C sort | xargs sha256sum | sha256sum",
                            shell=True, cwd=policy_dir, capture_output=True, text=True, check=True)
-    assert side["source"]["sha256"] == shell.stdout.split()[0] == export.tree_sha256(policy_dir)
+    assert side["source"]["sha256"] == shell.stdout.split()[0] == rundir.tree_sha256(policy_dir)
     # The check files hold the JAX actions of the recorded inputs.
     n = side["parity"]["samples"]
     inputs = np.fromfile(out / "check_observations.f32", "<f4").reshape(n, 37)
@@ -281,8 +289,8 @@ def test_export_of_an_orbax_checkpoint_records_its_versions_and_iteration(tmp_pa
     import orbax.checkpoint as ocp
 
     net, params, _ = demo
-    meta = {"iteration": 12, "env_steps": 12 * 512, "network": train.config_to_dict(net),
-            "config": {"task": "aster", "env": {"k_q": [4, 4, 3], "dynamics": {"m_q": 0.315}}},
+    run_cfg = TrainConfig(env=EnvConfig(obs=ObservationConfig(k_q=(4, 4, 3)), dynamics={"m_q": 0.315}))
+    meta = {"iteration": 12, "env_steps": 12 * 512, "network": to_dict(net), "config": to_dict(run_cfg),
             "versions": {"format": 1, "aster_jax": "0.1.0", "jax": jax.__version__}}
     with ocp.CheckpointManager(tmp_path / "run" / "checkpoints", item_names=("policy", "meta"),
                                options=ocp.CheckpointManagerOptions(create=True,
@@ -319,11 +327,9 @@ def test_forward_refuses_an_observation_of_the_wrong_size(exported):
 
 
 def _cli(args, capsys):
-    import argparse
-
-    parser = argparse.ArgumentParser()
-    export.add_export_arguments(parser)
-    rc = export.run_export(parser.parse_args([str(a) for a in args]))
+    """``aster-jax export ARGS`` -> (exit code, stderr)."""
+    capsys.readouterr()
+    rc = cli.main(["export", *(str(a) for a in args)])
     err = capsys.readouterr().err
     return rc, err
 
@@ -337,7 +343,7 @@ def test_export_refuses_what_is_not_a_policy_checkpoint_in_one_line(tmp_path, ca
         rc, err = _cli([target, "--out", tmp_path / "out"], capsys)
         assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1 and "Traceback" not in err
     small = NetworkConfig(observation_size=4, action_size=2, hidden_sizes=(8,))
-    train.save_policy(tmp_path / "pm" / "policy", small, make_networks(small).init(jax.random.PRNGKey(0)))
+    rundir.save_policy(tmp_path / "pm" / "policy", small, make_networks(small).init(jax.random.PRNGKey(0)))
     rc, err = _cli([tmp_path / "pm", "--out", tmp_path / "out"], capsys)
     assert rc == 2 and "not the ASTER flight policy" in err and err.count("\n") == 1
 
@@ -345,7 +351,7 @@ def test_export_refuses_what_is_not_a_policy_checkpoint_in_one_line(tmp_path, ca
 def test_export_refuses_a_checkpoint_of_an_incompatible_version(tmp_path, demo, capsys):
     net, params, _ = demo
     newer = tmp_path / "newer" / "policy"
-    train.save_policy(newer, net, params)
+    rundir.save_policy(newer, net, params)
     (newer / "versions.json").write_text(json.dumps({"format": 99, "aster_jax": "9.0.0"}))
     with pytest.raises(export.IncompatibleCheckpointError, match="format 99"):
         export.load_checkpoint(newer)
@@ -353,22 +359,14 @@ def test_export_refuses_a_checkpoint_of_an_incompatible_version(tmp_path, demo, 
     assert rc == 2 and "format 99" in err and "9.0.0" in err and err.count("\n") == 1
     # A network description with a field this version does not know (written by another version).
     future = tmp_path / "future" / "policy"
-    train.save_policy(future, net, params)
+    rundir.save_policy(future, net, params)
     data = json.loads((future / "network.json").read_text())
     (future / "network.json").write_text(json.dumps(data | {"layer_norm": True}))
-    train.write_digest(future)  # that version's own digest: the folder is whole, just newer
+    rundir.write_digest(future)  # that version's own digest: the folder is whole, just newer
     with pytest.raises(export.IncompatibleCheckpointError, match="layer_norm"):
         export.load_checkpoint(future)
     rc, err = _cli([future, "--out", tmp_path / "out"], capsys)
     assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err
-
-
-def test_export_refuses_a_run_that_observes_its_body_rates():
-    """``env.obs_rates`` (3 more observations) has no layout in the exporter yet: refused with
-    a message naming it, rather than exported with a wrong input description."""
-    with pytest.raises(export.IncompatibleCheckpointError, match="obs_rates"):
-        export.task_constants({"task": "aster", "env": {"obs_height": True, "obs_rates": True}})
-    assert export.task_constants({"task": "aster", "env": {"obs_rates": False}})["obs_height"] is False
 
 
 def test_onnx_option_needs_the_onnx_package_and_says_so(exported, tmp_path, capsys):
@@ -384,9 +382,8 @@ def test_package_imports_without_torch_and_export_says_what_to_install():
     code = ("import sys; sys.modules['torch'] = None\n"
             "import aster_jax, aster_jax.export as e\n"
             "try:\n    e.TorchPolicy\nexcept e.MissingDependencyError as x:\n    print('MSG', x)\n"
-            "from argparse import Namespace\n"
-            "rc = e.run_export(Namespace(policy='.', out='/nonexistent/x', onnx=False, check_samples=10,"
-            " input_units='physical'))\n"
+            "from aster_jax import cli\n"
+            "rc = cli.main(['export', '.', '--out', '/nonexistent/x', '--check-samples', '10'])\n"
             "print('RC', rc)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
@@ -413,7 +410,7 @@ def test_cpp_libtorch_check_builds_and_matches_jax(exported, tmp_path, demo):
     np.testing.assert_allclose(report["command_at_zero_action"], [t_max / 2, 0, 0, 0], rtol=1e-6)
     assert report["latency_us"]["median"] < 10_000  # inside the 10 ms control period
     assert report["observation_size"] == 37
-    # the same binary on a 38-value policy (env.obs_height): sizes from the check files
+    # the same binary on a 38-value policy (env.obs.height): sizes from the check files
     _height_run(tmp_path / "run38", demo)
     export.export_policy(tmp_path / "run38", tmp_path / "out38", check_samples=200)
     proc = subprocess.run([str(tmp_path / "build" / "aster_policy_check"), *(str(tmp_path / "out38" / f) for f in
@@ -427,77 +424,42 @@ def test_cpp_libtorch_check_builds_and_matches_jax(exported, tmp_path, demo):
 
 
 def test_heading_frame_run_exports_its_observation_layout():
-    """A run trained with ``env.obs_frame = "heading"`` gets a sidecar layout whose world
+    """A run trained with ``env.obs.frame = "heading"`` gets a sidecar layout whose world
     vectors and R_T^W are marked as heading-frame ones; sizes and order do not change."""
     assert export.task_constants(None)["obs_frame"] == "world"
-    assert export.task_constants({"task": "aster", "env": {"obs_frame": "heading"}})["obs_frame"] == "heading"
-    assert export.observation_layout("world") == export.OBSERVATION_LAYOUT
-    head = export.observation_layout("heading")
-    assert [(n, s, k) for n, s, _, _, k, _ in head] == [(n, s, k) for n, s, _, _, k, _ in export.OBSERVATION_LAYOUT]
+    assert export.task_constants(EnvConfig(obs=ObservationConfig(frame="heading")))["obs_frame"] == "heading"
+    world = export.observation_layout(ObservationConfig())
+    assert export.observation_layout() == world
+    assert [(n, s, k) for n, s, _, _, k, _ in world] == [
+        ("dx_q1", 3, "k_q"), ("dx_q2", 3, "k_q"), ("v_q", 3, "k_v"), ("R_B^T", 9, None), ("x_l^B", 3, "k_l"),
+        ("v_l", 3, "k_v"), ("R_T^W", 9, None), ("a_prev", 4, None)]
+    assert {n: f for n, _, f, *_ in world} == {"dx_q1": "W", "dx_q2": "W", "v_q": "W", "R_B^T": "T<-B", "x_l^B": "B",
+                                                "v_l": "W", "R_T^W": "W<-T", "a_prev": "-"}
+    head = export.observation_layout(ObservationConfig(frame="heading"))
+    assert [(n, s, k) for n, s, _, _, k, _ in head] == [(n, s, k) for n, s, _, _, k, _ in world]
     assert {n: f for n, _, f, *_ in head} == {"dx_q1": "H", "dx_q2": "H", "v_q": "H", "R_B^T": "T<-B", "x_l^B": "B",
                                                "v_l": "H", "R_T^W": "H<-T", "a_prev": "-"}
-    extra = {n: f for n, _, f, *_ in export.observation_layout("heading", obs_height=True, obs_next_rot=True)[-2:]}
-    assert extra == {"h_q": "W", "R_T2^W": "H<-T2"}  # a height is the same in W and H
-    with pytest.raises(export.ExportError, match="obs_frame"):
-        export.observation_layout("body")
-
-
-def test_next_rot_run_exports_47_inputs(tmp_path, demo):
-    """A run with ``env.obs_height`` and ``env.obs_next_rot`` (47 observations): the demo
-    policy widened to 47 inputs with weight on the new ones exports with R_T2^W last in the
-    layout (indices 38-47, heading frame "H<-T2", unscaled); torch and TorchScript match JAX
-    on the check observations, whose last 9 columns are rotations (orthonormal) and change
-    the actions; the first 38 columns are the 38-value run's."""
-    net47 = NetworkConfig(observation_size=47, normalize_observations=demo[0].normalize_observations)
-    wide = train.widen_observation(demo[1], 47)
-    layers = dict(wide.policy["params"])
-    layers["hidden_0"] = {**layers["hidden_0"], "kernel": layers["hidden_0"]["kernel"].at[38:].set(1.5)}
-    wide = wide.replace(policy={"params": layers})
-    run = tmp_path / "run"
-    train.save_policy(run / "policy", net47, wide)
-    (run / "config.json").write_text(json.dumps(
-        {"task": "aster", "env": {"obs_frame": "heading", "obs_height": True, "obs_next_rot": True}}))
-    result = export.export_policy(run, tmp_path / "out", check_samples=256)
-    side = result.sidecar
-    assert side["network"]["observation_size"] == side["observation"]["size"] == 47
-    last = side["observation"]["layout"][-1]
-    assert (last["name"], last["index"], last["frame"], last["env_scale"]) == ("R_T2^W", [38, 47], "H<-T2", None)
-    assert max(result.max_abs_err.values()) <= TOL
-    obs = export.sample_observations(256, 0, obs_height=True, obs_next_rot=True)
-    np.testing.assert_array_equal(obs[:, :38], export.sample_observations(256, 0, obs_height=True))
-    rot = obs[:, 38:].reshape(-1, 3, 3)
-    np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1), np.broadcast_to(np.eye(3), rot.shape), atol=1e-5)
-    scale = export.observation_scale(obs_height=True, obs_next_rot=True)
-    np.testing.assert_array_equal(scale[38:], np.ones(9))
-    np.testing.assert_array_equal(scale[:38], export.observation_scale(obs_height=True))
-    default = export.torch_policy(net47, wide)  # the physical scaling, from the size alone
-    explicit = export.torch_policy(net47, wide, obs_scale=scale)
-    np.testing.assert_array_equal(default.obs_scale.numpy(), explicit.obs_scale.numpy())
-    assert export.torch_policy(net47, wide, obs_scale=np.ones(47)).obs_scale.numpy()[0] != default.obs_scale.numpy()[0]
-    act = jax.jit(make_networks(net47).deterministic_action)
-    with torch.no_grad():
-        got = export.load_exported(tmp_path / "out")(torch.from_numpy(obs * scale)).numpy()
-    np.testing.assert_allclose(got, np.asarray(act(wide, obs)), rtol=0, atol=TOL)
-    moved = obs.copy()
-    moved[:, 38:] = -moved[:, 38:]
-    assert np.abs(np.asarray(act(wide, moved)) - np.asarray(act(wide, obs))).max() > 1e-2
+    extra = {n: f for n, _, f, *_ in export.observation_layout(ObservationConfig(frame="heading", height=True))[-1:]}
+    assert extra == {"h_q": "W"}  # a height is the same in W and H
+    with pytest.raises(ConfigError, match="frame"):
+        ObservationConfig(frame="body")
 
 
 def _height_run(run: Path, demo):
-    """The demo policy widened to 38 inputs (``env.obs_height``) with weight 2 on the height,
-    saved as a finished run RUN/policy with an ``obs_height`` config; ``(network, params)``."""
+    """The demo policy widened to 38 inputs (``env.obs.height``) with weight 2 on the height,
+    saved as a finished run RUN/policy with an ``obs.height`` config; ``(network, params)``."""
     net38 = NetworkConfig(observation_size=38, normalize_observations=demo[0].normalize_observations)
-    wide = train.widen_observation(demo[1], 38)
+    wide = widen_observation(demo[1], 38)
     layers = dict(wide.policy["params"])
     layers["hidden_0"] = {**layers["hidden_0"], "kernel": layers["hidden_0"]["kernel"].at[37].set(2.0)}
     wide = wide.replace(policy={"params": layers})
-    train.save_policy(run / "policy", net38, wide)
-    (run / "config.json").write_text(json.dumps({"task": "aster", "env": {"obs_height": True}}))
+    rundir.save_policy(run / "policy", net38, wide)
+    rundir.write_config(run, TrainConfig(env=EnvConfig(obs=ObservationConfig(height=True))))
     return net38, wide
 
 
 def test_height_observation_run_exports_38_inputs(tmp_path, demo):
-    """A run with ``env.obs_height`` (38 observations): the demo policy widened to 38 inputs
+    """A run with ``env.obs.height`` (38 observations): the demo policy widened to 38 inputs
     with weight on the height, saved with such a config, exports with the height appended
     to the layout (index 37, physical metres, k_z = k_q[2] = 3 m); torch and TorchScript match
     JAX on the check observations, whose height column changes the actions (the check can
@@ -516,11 +478,12 @@ def test_height_observation_run_exports_38_inputs(tmp_path, demo):
     act = jax.jit(make_networks(net38).deterministic_action)
     module = export.load_exported(tmp_path / "out")
     with torch.no_grad():
-        got = module(torch.from_numpy(obs * export.observation_scale(obs_height=True))).numpy()
+        got = module(torch.from_numpy(obs * export.observation_scale("physical",
+                                                                     ObservationConfig(height=True)))).numpy()
     np.testing.assert_allclose(got, np.asarray(act(wide, obs)), rtol=0, atol=TOL)
     moved = obs.copy()
     moved[:, 37] += 0.5
     assert np.abs(np.asarray(act(wide, moved)) - np.asarray(act(wide, obs))).max() > 1e-2
-    (run / "config.json").write_text(json.dumps({"task": "aster", "env": {}}))
+    rundir.write_config(run, TrainConfig())
     with pytest.raises(export.NotAPolicyError, match="38 observations .* \\(37 -> 4\\)"):
         export.export_policy(run, tmp_path / "out2", check_samples=16)

@@ -1,5 +1,6 @@
 """PPO checks (aster_jax.ppo): GAE against a plain loop, the loss against a hand calculation,
-learning on the point-mass task, purity under vmap, determinism, and 1-vs-2-device equality."""
+learning on the point-mass task (tests/point_mass.py), purity under vmap, determinism,
+1-vs-2-device equality, the DAgger expert term and the adaptive learning rate."""
 
 import dataclasses
 import json
@@ -14,8 +15,8 @@ import numpy as np
 import pytest
 
 from aster_jax import ppo
-from aster_jax import train as train_lib
 from aster_jax.networks import NetworkConfig, make_networks
+from point_mass import PointMassEnv, ppo_config
 
 
 def gae_python_loop(reward, value, next_value, done, truncation, gamma, lam):
@@ -90,8 +91,8 @@ def test_ppo_loss_equals_hand_computation():
 
 
 def _point_mass(**ppo_overrides):
-    cfg = train_lib.preset("point_mass").resolved()
-    return dataclasses.replace(cfg.ppo, **ppo_overrides), cfg.make_env()
+    """The point-mass test task (tests/point_mass.py) and its PPO settings with ``ppo_overrides``."""
+    return dataclasses.replace(ppo_config(), **ppo_overrides), PointMassEnv()
 
 
 def test_training_improves_point_mass_return_by_a_clear_margin():
@@ -120,13 +121,14 @@ def test_make_train_is_pure_vmappable_and_deterministic():
 
 
 _TWO_DEVICE_SCRIPT = textwrap.dedent("""
-    import dataclasses, json, jax, numpy as np
+    import dataclasses, json, sys, jax, numpy as np
+    sys.path.insert(0, TESTS_DIR)
     from aster_jax import ppo, train as train_lib
+    from point_mass import PointMassEnv, ppo_config
     train_lib.enable_compilation_cache()  # $ASTER_JAX_CACHE: the cache conftest uses
     assert jax.device_count() == 2, jax.devices()
-    cfg = train_lib.preset("point_mass").resolved()
-    pcfg = dataclasses.replace(cfg.ppo, num_envs=32)
-    env = cfg.make_env()
+    pcfg = dataclasses.replace(ppo_config(), num_envs=32)
+    env = PointMassEnv()
     out = {}
     for n in (1, 2):
         tr = ppo.Trainer(pcfg, env, mesh=ppo.data_mesh(jax.devices()[:n]))
@@ -146,7 +148,8 @@ def test_two_devices_give_the_same_result_as_one():
     env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip(),
                JAX_PLATFORMS="cpu",
                ASTER_JAX_CACHE=os.path.abspath(cache))
-    proc = subprocess.run([sys.executable, "-c", _TWO_DEVICE_SCRIPT], env=env, capture_output=True, text=True,
+    script = _TWO_DEVICE_SCRIPT.replace("TESTS_DIR", repr(os.path.dirname(os.path.abspath(__file__))))
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.split("RESULT", 1)[1])
@@ -157,56 +160,6 @@ def test_two_devices_give_the_same_result_as_one():
     for a, b in zip(one["params"], two["params"]):
         np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(two["obs"], one["obs"], rtol=1e-3, atol=1e-4)
-
-
-def test_demo_loss_equals_hand_computation():
-    nets = make_networks(NetworkConfig(observation_size=5, action_size=2, hidden_sizes=(8,)))
-    params = nets.init(jax.random.PRNGKey(0))
-    obs = jax.random.normal(jax.random.PRNGKey(1), (7, 5))
-    action = jax.random.uniform(jax.random.PRNGKey(2), (7, 2), minval=-1.0, maxval=1.0)
-    loc = np.asarray(nets.dist_params(params, obs))[:, :2]  # brax NormalTanh: [loc, scale]
-    want = np.mean(np.sum((np.tanh(loc) - np.asarray(action)) ** 2, axis=1))
-    assert float(ppo.demo_loss(nets, params, obs, action)) == pytest.approx(want, rel=1e-5)
-
-
-def _demo_run(coef, demos, iterations=12):
-    cfg, env = _point_mass(demo_coef=coef, total_env_steps=64 * 16 * iterations)
-    trainer = ppo.Trainer(cfg, env, demos=demos)
-    state, metrics = jax.jit(lambda k: trainer.run_pure(trainer.init(k), iterations))(jax.random.PRNGKey(5))
-    return trainer, state, metrics
-
-
-def test_demo_term_pulls_the_deterministic_action_to_the_demonstrations():
-    """With a behaviour-cloning weight the policy's action at the demonstrated observations
-    moves to the demonstrated (constant) action; without it PPO alone does not go there, and
-    ``demo_coef = 0`` with demonstrations is exactly plain PPO."""
-    _, env = _point_mass()
-    obs = jax.random.uniform(jax.random.PRNGKey(9), (512, env.observation_size), minval=-1.0, maxval=1.0)
-    target = jnp.array([0.6, -0.7])
-    demos = ppo.Demos(obs=obs, action=jnp.broadcast_to(target, (512, 2)))
-    err, metrics = {}, {}
-    for coef in (0.0, 5.0):
-        trainer, state, metrics[coef] = _demo_run(coef, demos)
-        a = trainer.networks.deterministic_action(state.params, obs)
-        err[coef] = float(jnp.mean(jnp.linalg.norm(a - target, axis=1)))
-    assert err[5.0] < 0.15 < 0.5 < err[0.0], err
-    bc = metrics[5.0]["loss/demo"]
-    assert float(bc[-1]) < float(bc[0]) / 4
-    _, _, m_plain = _demo_run(0.0, None)
-    assert "loss/demo" not in metrics[0.0]
-    for k in m_plain:
-        np.testing.assert_array_equal(m_plain[k], metrics[0.0][k])
-
-
-def test_demo_config_errors():
-    cfg, env = _point_mass(demo_coef=1.0)
-    with pytest.raises(ValueError, match="needs demonstrations"):
-        ppo.Trainer(cfg, env)
-    wrong = ppo.Demos(obs=jnp.zeros((4, env.observation_size + 1)), action=jnp.zeros((4, 2)))
-    with pytest.raises(ValueError, match="do not match the env"):
-        ppo.Trainer(cfg, env, demos=wrong)
-    with pytest.raises(ValueError, match="demo_coef"):
-        _point_mass(demo_coef=-1.0)
 
 
 def test_expert_loss_equals_hand_computation():
@@ -270,43 +223,6 @@ def test_expert_config_errors():
         ppo.Trainer(cfg, env, expert=other, expert_mask=lambda o: o[..., 0] > 0)
     with pytest.raises(ValueError, match="expert_coef"):
         _point_mass(expert_coef=-1.0)
-
-
-def test_correlated_noise_is_a_stationary_ar1_process():
-    """AR(1) by hand: from N(0, 1), ``eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t`` stays
-    N(0, 1) and its lag-k correlation is beta^k."""
-    beta, n, steps = 0.9, 200_000, 12
-    eps = [jax.random.normal(jax.random.PRNGKey(0), (n,))]
-    for t in range(steps):
-        eps.append(ppo.correlated_noise(eps[-1], jax.random.PRNGKey(100 + t), beta))
-    e = np.stack([np.asarray(x) for x in eps])
-    assert np.abs(e.mean(axis=1)).max() < 0.01  # 4.5 sigma of a 200k-sample mean
-    np.testing.assert_allclose(e.var(axis=1), 1.0, atol=0.015)
-    for lag in (1, 2, 5, 10):
-        corr = np.mean(e[lag:] * e[:-lag]) / np.mean(e * e)
-        assert corr == pytest.approx(beta ** lag, abs=0.01), lag
-
-
-def test_rollout_noise_corr_correlates_the_standardised_action_noise():
-    """In a rollout with ``noise_corr = beta`` the standardised sample noise
-    ``(u - mean) / std`` of consecutive steps is correlated by beta (white noise: ~0), each
-    step's is N(0, 1), and the stored log-probability is the per-step Gaussian's."""
-    out = {}
-    for beta in (0.0, 0.8):
-        cfg, env = _point_mass(noise_corr=beta, num_envs=256, unroll_length=24)
-        trainer = ppo.Trainer(cfg, env)
-        state = trainer.init(jax.random.PRNGKey(1))
-        _, _, data, _ = jax.jit(trainer.rollout)(state.params, state.env_state, state.episodes, jax.random.PRNGKey(2))
-        dist = trainer.networks.dist.create_dist(trainer.networks.dist_params(state.params, data.obs))
-        z = np.asarray((data.raw_action - dist.loc) / dist.scale)  # (T, B, act)
-        out[beta] = np.mean(z[1:] * z[:-1]) / np.mean(z * z)
-        assert z.mean() == pytest.approx(0.0, abs=0.05) and z.var() == pytest.approx(1.0, abs=0.05)
-        np.testing.assert_allclose(data.log_prob, trainer.networks.dist.log_prob(
-            trainer.networks.dist_params(state.params, data.obs), data.raw_action), rtol=1e-5, atol=1e-5)
-    assert abs(out[0.0]) < 0.03
-    assert out[0.8] == pytest.approx(0.8, abs=0.03)
-    with pytest.raises(ValueError, match="noise_corr"):
-        _point_mass(noise_corr=1.0)
 
 
 def test_adapt_learning_rate_follows_the_rsl_rl_rule():

@@ -1,4 +1,5 @@
-"""Tests for aster_jax.tracks (files, sampler) and the env's track-flying evaluation mode."""
+"""Tests for aster_jax.tracks (files, random tracks), aster_jax.sampler and the env's track-flying
+evaluation mode."""
 
 import json
 import math
@@ -10,8 +11,10 @@ import pytest
 
 from aster_jax import dynamics as dyn
 from aster_jax import hdss, so3
+from aster_jax import sampler as smp
 from aster_jax import tracks as tr
-from aster_jax.env import AsterEnv, EnvConfig
+from aster_jax.config import EnvConfig
+from aster_jax.env import AsterEnv
 
 # name -> (waypoint count, indices of the inverted waypoints)
 EXPECTED = {
@@ -109,10 +112,11 @@ def test_track_defaults_and_round_trip(tmp_path):
 
 
 def test_sampler_ranges_and_inverted_probability():
-    sp = tr.SamplerParams(p_inverted=0.3)
+    sp = smp.SamplerConfig(p_inverted=0.3)
+    assert sp == smp.SamplerConfig() == EnvConfig().sampler  # the evaluation protocol's defaults
     prev = jnp.array([4.5, -4.5, 2.0])  # near the region's corner: offsets get mirrored
     keys = jax.random.split(jax.random.PRNGKey(0), 4000)
-    pos, rot = jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp))(keys)
+    pos, rot = jax.vmap(lambda k: smp.sample_next_waypoint(k, prev, sp))(keys)
     pos, rot = np.asarray(pos), np.asarray(rot)
     assert np.all(np.abs(pos[:, :2] - np.asarray(prev[:2])) <= 2.0 + 1e-5)
     assert np.all(np.abs(pos[:, :2]) <= 5.0 + 1e-5)
@@ -124,112 +128,12 @@ def test_sampler_ranges_and_inverted_probability():
     step = pos[:, :2] - np.asarray(prev[:2])
     cosang = np.sum(step * rot[:, :2, 0], 1) / np.linalg.norm(step, axis=1)
     assert np.all(cosang >= math.cos(math.radians(45.0)) - 1e-4)
-
-
-def test_sampler_min_separation_and_inverted_height_options():
-    """Off by default (the draws are those of the paper's ranges); on, every horizontal offset
-    is at least min_separation and inverted waypoints lie at U(inverted_height_lo, 3.0)."""
-    prev = jnp.array([0.0, 0.0, 2.0])  # centre: no mirroring or clipping
-    keys = jax.random.split(jax.random.PRNGKey(1), 4000)
-    draw = lambda sp: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp))(keys)  # noqa: E731
-    base_pos, base_rot = map(np.asarray, draw(tr.SamplerParams()))
-    sep = np.linalg.norm(base_pos[:, :2], axis=1)
-    assert np.mean(sep < 1.0) > 0.15  # U([-2, 2]^2): P(r < 1) = pi / 16 ~ 0.196
-    pos, rot = map(np.asarray, draw(tr.SamplerParams(min_separation=1.0, inverted_height_lo=1.5)))
-    sep2 = np.linalg.norm(pos[:, :2], axis=1)
-    assert sep2.min() >= 1.0 - 1e-5
-    far = sep >= 1.0  # offsets already long enough are unchanged
-    np.testing.assert_allclose(pos[far, :2], base_pos[far, :2], atol=1e-6)
-    inv = rot[:, 2, 2] < 0
-    np.testing.assert_array_equal(inv, base_rot[:, 2, 2] < 0)
-    assert pos[inv, 2].min() >= 1.5 and abs(np.mean(pos[inv, 2]) - 2.25) < 0.05  # U(1.5, 3): mean 2.25
-    np.testing.assert_allclose(pos[~inv, 2], base_pos[~inv, 2], atol=1e-6)  # upright heights unchanged
-    cfg = EnvConfig(wp_min_separation=1.0, wp_height_inverted_lo=1.5)
-    assert tr.SamplerParams.from_config(cfg) == tr.SamplerParams(min_separation=1.0, inverted_height_lo=1.5)
-    assert tr.SamplerParams.from_config(EnvConfig()) == tr.SamplerParams()
-    for bad in (dict(wp_min_separation=3.0), dict(wp_height_inverted_lo=0.2)):
-        with pytest.raises(ValueError, match=next(iter(bad))):
-            EnvConfig(**bad)
-
-
-def test_sampler_inverted_max_drop_option():
-    """Off by default; on, an inverted waypoint lies in U(max(0.5, z_prev - drop), 3.0):
-    from z_prev = 3.0 with drop 0.5 that is U(2.5, 3.0) (mean 2.75); from z_prev = 1.0 the
-    bound is below 0.5 and the draws are unchanged. Upright waypoints never change."""
-    keys = jax.random.split(jax.random.PRNGKey(2), 4000)
-    for z_prev, lo in ((3.0, 2.5), (1.0, 0.5)):
-        prev = jnp.array([0.0, 0.0, z_prev])
-        draw = lambda sp: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp))(keys)  # noqa: E731
-        base_pos, base_rot = map(np.asarray, draw(tr.SamplerParams()))
-        pos, rot = map(np.asarray, draw(tr.SamplerParams(inverted_max_drop=0.5)))
-        inv = rot[:, 2, 2] < 0
-        np.testing.assert_array_equal(inv, base_rot[:, 2, 2] < 0)
-        np.testing.assert_allclose(pos[~inv], base_pos[~inv], atol=1e-6)
-        np.testing.assert_allclose(pos[:, :2], base_pos[:, :2], atol=1e-6)
-        assert pos[inv, 2].min() >= lo - 1e-5 and abs(np.mean(pos[inv, 2]) - (lo + 3.0) / 2) < 0.03
-        if lo == 0.5:
-            np.testing.assert_allclose(pos[inv, 2], base_pos[inv, 2], atol=1e-6)
-    assert tr.SamplerParams.from_config(EnvConfig(wp_inverted_max_drop=0.5)) == tr.SamplerParams(inverted_max_drop=0.5)
-    with pytest.raises(ValueError, match="wp_inverted_max_drop"):
-        EnvConfig(wp_inverted_max_drop=-1.0)
-
-
-def test_sampler_tilted_waypoints_option():
-    """Off by default; with tilt_share 0.3 the waypoints whose kind draw lies in [0.3, 0.6)
-    (upright ones before) are rolled about x_T by U(-180, 180) deg: positions, x_T and the
-    inverted ones are unchanged, z_T stays perpendicular to x_T, and the tilt of z_T from
-    +z_W, arccos(z_T . z_W) = |angle|, is uniform on [0, 180] deg (mean 90, P(< 45) = 1/4)."""
-    prev = jnp.array([0.0, 0.0, 2.0])
-    keys = jax.random.split(jax.random.PRNGKey(3), 6000)
-    draw = lambda sp: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp))(keys)  # noqa: E731
-    base_pos, base_rot = map(np.asarray, draw(tr.SamplerParams()))
-    pos, rot = map(np.asarray, draw(tr.SamplerParams(tilt_share=0.3)))
-    np.testing.assert_allclose(pos, base_pos, atol=1e-6)
-    np.testing.assert_allclose(rot[:, :, 0], base_rot[:, :, 0], atol=1e-6)  # x_T unchanged
-    np.testing.assert_allclose(np.einsum("nij,nik->njk", rot, rot), np.broadcast_to(np.eye(3), rot.shape), atol=1e-5)
-    changed = np.abs(rot - base_rot).max(axis=(1, 2)) > 1e-4
-    base_inv = base_rot[:, 2, 2] < 0
-    assert not np.any(changed & base_inv)  # inverted waypoints untouched
-    assert abs(np.mean(changed) - 0.3) < 0.03  # 6000 draws: std 0.006
-    tilt = np.degrees(np.arccos(np.clip(rot[changed, 2, 2], -1, 1)))
-    assert abs(tilt.mean() - 90.0) < 4.0 and abs(np.mean(tilt < 45.0) - 0.25) < 0.04
-    # both roll directions: y-component of z_T (along y_T of the upright frame) takes both signs
-    side = np.einsum("ni,ni->n", rot[changed, :, 2], base_rot[changed, :, 1])
-    assert 0.4 < np.mean(side < 0) < 0.6
-    assert tr.SamplerParams.from_config(EnvConfig(wp_tilt_share=0.3)) == tr.SamplerParams(tilt_share=0.3)
-    for bad in (0.8, -0.1):  # p_inverted 0.3: at most 0.7
-        with pytest.raises(ValueError, match="wp_tilt_share"):
-            EnvConfig(wp_tilt_share=bad)
-
-
-def test_sampler_ahead_option():
-    """Off by default (and without the previous frame); with ahead_share s an offset behind the
-    previous gate's x_T (d . x < 0, half of them) is mirrored across the gate plane with
-    probability s: the share behind falls from 1/2 to (1 - s)/2, the horizontal distance and
-    the height draws are unchanged, and a mirrored offset keeps its component along the plane."""
-    prev = jnp.array([0.0, 0.0, 2.0])  # far from the region's edge: no edge mirroring
-    prev_rot = tr.waypoint_rot(jnp.float32(0.7), False)
-    x = np.array([math.cos(0.7), math.sin(0.7)])
-    keys = jax.random.split(jax.random.PRNGKey(5), 6000)
-    draw = lambda sp, r: jax.vmap(lambda k: tr.sample_next_waypoint(k, prev, sp, r))(keys)  # noqa: E731
-    base_pos = np.asarray(draw(tr.SamplerParams(), prev_rot)[0])
-    for sp in (tr.SamplerParams(), tr.SamplerParams(ahead_share=1.0)):
-        np.testing.assert_array_equal(np.asarray(draw(sp, None)[0]), base_pos)  # no frame: the paper's draw
-    d0 = base_pos[:, :2]
-    assert abs(np.mean(d0 @ x < 0) - 0.5) < 0.03
-    for share in (1.0, 0.5):
-        pos, _ = map(np.asarray, draw(tr.SamplerParams(ahead_share=share), prev_rot))
-        d = pos[:, :2]
-        assert abs(np.mean(d @ x < 0) - (1 - share) / 2) < 0.03  # 6000 draws: std <= 0.006
-        np.testing.assert_allclose(np.linalg.norm(d, axis=1), np.linalg.norm(d0, axis=1), atol=1e-5)
-        np.testing.assert_allclose(pos[:, 2], base_pos[:, 2])
-        perp = np.array([-x[1], x[0]])
-        np.testing.assert_allclose(d @ perp, d0 @ perp, atol=1e-5)
-        np.testing.assert_allclose(np.abs(d @ x), np.abs(d0 @ x), atol=1e-5)
-    assert tr.SamplerParams.from_config(EnvConfig(wp_ahead_share=0.4)) == tr.SamplerParams(ahead_share=0.4)
-    for bad in (1.5, -0.1):
-        with pytest.raises(ValueError, match="wp_ahead_share"):
-            EnvConfig(wp_ahead_share=bad)
+    np.testing.assert_array_equal(np.asarray(smp.is_inverted(jnp.asarray(rot))), rot[:, 2, 2] < 0)
+    # The first waypoint of a queue: anywhere in the region |x|, |y| <= 5 m, same heights and share.
+    pos, rot = map(np.asarray, jax.vmap(lambda k: smp.sample_first_waypoint(k, sp))(keys))
+    assert np.all(np.abs(pos[:, :2]) <= 5.0 + 1e-5) and np.abs(pos[:, :2]).max() > 4.5
+    assert pos[:, 2].min() >= 0.5 and pos[:, 2].max() <= 3.0
+    assert np.all(np.abs(rot[:, 2, 0]) < 1e-6) and abs(np.mean(rot[:, 2, 2] < 0) - 0.3) < 0.03
 
 
 def test_random_track_fits_workspace():
@@ -238,6 +142,19 @@ def test_random_track_fits_workspace():
     t.check_workspace()
     steps = np.linalg.norm(np.diff(t.pos[:, :2], axis=0), axis=1)
     assert steps.max() <= 2.0 * math.sqrt(2.0) + 1e-5
+    assert t.time_limit_s == 10.0 and t.start_type == "hover"
+    # hover start 1 m behind the first waypoint, against its x_T, at its height (no clip: |x|, |y| <= 6 m)
+    np.testing.assert_allclose(t.start_pos, t.pos[0] - np.array([t.rot[0][0, 0], t.rot[0][1, 0], 0.0]), atol=1e-6)
+    # With a sampler configuration of its own: offsets within +-1 m, heights in [1, 2] m, all inverted.
+    sp = smp.SamplerConfig(p_inverted=1.0, offset_xy=1.0, height=(1.0, 2.0))
+    t = tr.random_track(jax.random.PRNGKey(3), 12, sp, time_limit_s=7.0, name="mine")
+    assert (t.n_waypoints, t.name, t.time_limit_s) == (12, "mine", 7.0)
+    assert np.all(np.abs(np.diff(t.pos[:, :2], axis=0)) <= 1.0 + 1e-5)
+    assert t.pos[:, 2].min() >= 1.0 and t.pos[:, 2].max() <= 2.0 and t.inverted.all()
+    # the same draws as sampler.sample_waypoints
+    pos, rot = smp.sample_waypoints(jax.random.PRNGKey(3), 12, sp)
+    np.testing.assert_allclose(t.pos, pos, atol=1e-6)
+    np.testing.assert_allclose(t.rot, rot, atol=1e-6)
 
 
 # ----------------------------------------------------------------------------- evaluation mode

@@ -82,9 +82,11 @@ def _run_train(args: argparse.Namespace) -> int:
     sps = result.steps_this_run / result.train_s if result.train_s > 0 else float("nan")
     print(f"run: {result.run_dir}")
     print(f"iterations: {result.iterations}  env_steps: {result.env_steps}")
-    print(f"compile_s: {result.compile_s:.1f}  train_s: {result.train_s:.1f}  env_steps_per_s: {sps:,.0f}")
-    for k in ("episode/return", "episode/length", "episode/traversals", "episode/success"):
-        if k in result.last_metrics:
+    print(f"compile_s: {result.compile_s:.1f}  train_s: {result.train_s:.1f}  env_steps_per_s: {sps:,.0f}"
+          + (f"  eval_s: {result.eval_s:.1f}" if result.eval_s else ""))
+    for k in ("episode/return", "episode/length", "episode/traversals", "episode/success", "eval/success",
+              "eval/inverted_from_flight_passed", "eval/inverted_from_flight_reached"):
+        if k in result.last_metrics and result.last_metrics[k] == result.last_metrics[k]:  # not NaN
             print(f"{k}: {result.last_metrics[k]:.3f}")
     if result.interrupted:
         print(f"interrupted; continue with: aster-jax train --resume {result.run_dir}", file=sys.stderr)

@@ -44,9 +44,11 @@ from aster_jax.validate import ConfigError, check, finite_number, floats, vector
 # ============================================================================ env groups
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
-    """The reward terms (paper II-E, Table I) and one shaping term that the paper does not have."""
+    """The reward terms (paper II-E, Table I) and one shaping term that the paper does not have.
+    Each term is logged per step as ``reward/target``, ``reward/safe``, ``reward/crash``,
+    ``reward/smooth`` and ``reward/shaping`` (``env.METRICS``)."""
 
-    sigma_p: float = 3.0
+    sigma_p: float = 3.0  # Table I
     """1/m, decay of the traversal position reward lambda_1 exp(-sigma_p |dx_q1|) (Table I)."""
     sigma_theta: float = 2.0
     """1/rad, decay of the traversal attitude reward lambda_2 exp(-sigma_theta theta_err)."""
@@ -196,10 +198,32 @@ class EnvConfig:
 
 # ============================================================================ the run
 @dataclasses.dataclass(frozen=True)
+class ValidationConfig:
+    """The periodic evaluation of a training run: every ``every`` iterations (and at the end)
+    the current deterministic policy flies ``tracks`` of the protocol's random 10-waypoint
+    tracks drawn with ``seed`` (``evaluate.Validation``); the figures go to metrics.csv
+    (``eval/*``), TensorBoard and the progress line."""
+
+    every: int = 0
+    """iterations between evaluations (0: off); rounded to whole compiled calls."""
+    tracks: int = 100
+    """random tracks flown each time."""
+    seed: int = 2
+    """seed of the tracks (2: the project's validation tracks, `aster-jax eval --seed 2`)."""
+
+    def __post_init__(self):
+        for name in ("every", "tracks", "seed"):
+            v = getattr(self, name)
+            check(isinstance(v, int) and not isinstance(v, bool) and v >= (1 if name == "tracks" else 0), name,
+                  "must be a non-negative integer" if name != "tracks" else "must be a positive integer", v)
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One training run (``train.train``); every leaf can be set with ``--set path=value``."""
 
     seed: int = 0
+    """the run's PRNG seed: initial weights, environments, exploration, minibatches."""
     iterations_per_call: int = 10
     """PPO iterations per compiled call (the host reports and checkpoints in between)."""
     checkpoint_every: int = 5
@@ -209,6 +233,7 @@ class TrainConfig:
     """a saved policy whose weights a new run starts from ("": fresh; see ``rundir.load_policy``)."""
     expert_policy: str = ""
     """the frozen expert of ``ppo.expert_coef`` (a saved policy)."""
+    validation: ValidationConfig = ValidationConfig()
     ppo: PPOConfig = PPOConfig()
     env: EnvConfig = EnvConfig()
 

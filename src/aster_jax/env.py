@@ -409,13 +409,12 @@ class AsterEnv(brax_base.Env):
         """A composite seed (HDSS before a fresh waypoint, or hover) and its waypoint queue."""
         lo, hi = jnp.asarray(self._lo), jnp.asarray(self._hi)
         k1, k2, k3, k4 = jax.random.split(k_wp, 4)
-        sp = self.cfg.sampler
-        p1, r1 = smp.sample_first_waypoint(k1, sp)
-        p2, r2 = smp.sample_next_waypoint(k2, p1, sp)
+        p1, r1 = self.sample_first_waypoint(k1)
+        p2, r2 = self.sample_next_waypoint(k2, p1)
         seed = hdss.composite_seed(k_seed, params, p1, r1, self.cfg.hdss, lo, hi)
         # A hover seed: the queue is drawn relative to the hover position instead.
-        h1, hr1 = smp.sample_next_waypoint(k3, seed.state.x_q, sp)
-        h2, hr2 = smp.sample_next_waypoint(k4, h1, sp)
+        h1, hr1 = self.sample_next_waypoint(k3, seed.state.x_q)
+        h2, hr2 = self.sample_next_waypoint(k4, h1)
         use = seed.is_hdss
         wp_pos = jnp.where(use, jnp.stack([p1, p2]), jnp.stack([h1, h2]))
         wp_rot = jnp.where(use, jnp.stack([r1, r2]), jnp.stack([hr1, hr2]))
@@ -425,8 +424,17 @@ class AsterEnv(brax_base.Env):
         """Training queue after a traversal: [next, a fresh waypoint after next]."""
         rng, n, wp_pos, wp_rot = operand
         key = jax.random.fold_in(jax.random.fold_in(rng, 0x5EED), n)
-        p, r = smp.sample_next_waypoint(key, wp_pos[1], self.cfg.sampler)
+        p, r = self.sample_next_waypoint(key, wp_pos[1])
         return jnp.stack([wp_pos[1], p]), jnp.stack([wp_rot[1], r])
+
+    # -- the training waypoints (an experiment's env may override these two) -------------
+    def sample_first_waypoint(self, key: jax.Array):
+        """The first waypoint of a training queue: ``(pos (3,), rot (3, 3))``."""
+        return smp.sample_first_waypoint(key, self.cfg.sampler)
+
+    def sample_next_waypoint(self, key: jax.Array, prev_pos: jax.Array):
+        """The training waypoint after one at ``prev_pos``: ``(pos (3,), rot (3, 3))``."""
+        return smp.sample_next_waypoint(key, prev_pos, self.cfg.sampler)
 
 
 # ----------------------------------------------------------------------------- brax training

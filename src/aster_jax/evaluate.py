@@ -18,6 +18,8 @@ Public API
 ``resolve_tracks(spec, ...)``    ``NAME`` | ``FILE`` | ``random`` -> list of ``tracks.Track``
 ``rollout(policy_fn, env, state0, n_steps, record)``   the compiled flight (below)
 ``summarize(metrics)``           success rate, mean completion time, crash causes, gate kinds
+``Validation(network, env_config, count, seed)``   a fixed set of the protocol's random tracks
+                                 flown by given weights (training's periodic evaluation)
 
 The compiled flight: ONE jitted ``lax.while_loop`` over ``jax.vmap(env.step)`` flies a
 batch of tracks (one per env, hundreds at once) and accumulates the metrics in its carry
@@ -464,3 +466,43 @@ def gate_kinds(metrics: Sequence[dict]) -> dict:
                 out[kind]["reached"] += 1
                 out[kind]["passed"] += int(ok)
     return out
+
+
+# ============================================================================ validation during training
+class Validation:
+    """``count`` of the protocol's random tracks (``protocol_config``, ``seed``), flown by the
+    deterministic policy of given weights: one compiled program ``params -> FlightStats``, so
+    that a training run can score its current policy every few iterations (``train.py``,
+    ``TrainConfig.validation``) as ``aster-jax eval --track random`` would, on fewer tracks."""
+
+    def __init__(self, network, env_config: EnvConfig, count: int, seed: int):
+        from aster_jax.networks import make_networks
+
+        cfg = protocol_config(env_config)
+        self.tracks = random_tracks(count, 10, cfg, seed)
+        self.env_config = eval_env_config(cfg, tracks=self.tracks)
+        nets = make_networks(network)
+        env = AsterEnv(self.env_config, track=self.tracks[0])
+        arrays = tr.stack_tracks(self.tracks)
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(count))
+        n_steps = max(1, int(round(cfg.episode.length_s / self.env_config.dt)))
+
+        def run(params):
+            state0 = jax.vmap(env.reset_with_track)(keys, arrays)
+            stats, _ = rollout(lambda obs: nets.deterministic_action(params, obs), env, state0, n_steps)
+            return stats
+
+        self.run = jax.jit(run)
+
+    def __call__(self, params) -> dict:
+        """``eval/*`` figures of the weights ``params`` (host arrays or device arrays)."""
+        stats = jax.tree_util.tree_map(np.asarray, jax.device_get(self.run(jax.device_get(params))))
+        stats = {f.name: getattr(stats, f.name) for f in dataclasses.fields(stats)}
+        metrics = [_metrics_of(i, t, stats, self.env_config.dt) for i, t in enumerate(self.tracks)]
+        s = summarize(metrics)
+        inv = s["inverted_from_flight"]
+        return {"eval/success": s["success_rate"], "eval/waypoints": s["mean_waypoints_passed"],
+                "eval/completion_time_s": s["mean_completion_time_s"], "eval/crashes": float(s["crashes"]),
+                "eval/inverted_from_flight_passed": float(inv["passed"]),
+                "eval/inverted_from_flight_reached": float(inv["reached"]),
+                "eval/inverted_first_passed": float(s["inverted_first"]["passed"])}

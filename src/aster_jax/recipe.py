@@ -85,6 +85,8 @@ def load_recipe(spec: str) -> Recipe:
         where = f"{path}: stage {i}"
         if not isinstance(s, dict) or not isinstance(s.get("name"), str) or not s["name"]:
             raise RecipeError(f"{where}: expected an object with a 'name'")
+        if s["name"] in seen:
+            raise RecipeError(f"{where} ({s['name']}): duplicate stage name")
         if set(s) - _STAGE_KEYS:
             raise RecipeError(f"{where} ({s['name']}): unknown field(s) {sorted(set(s) - _STAGE_KEYS)}")
         for ref in ("init", "expert_policy") + (("from",) if "expert" in s else ()):
@@ -151,6 +153,8 @@ def run_recipe(recipe: Recipe, out_dir, *, extra=(), until: str = "", progress: 
         from aster_jax.train import train as train_fn
     if expert_fn is None:
         from aster_jax.expert import train_expert as expert_fn
+    for stage in recipe.stages:  # every stage's settings are checked before anything trains
+        expert_config(stage) if stage.is_expert else stage_config(recipe, stage, out_dir, extra)
     out_dir.mkdir(parents=True, exist_ok=True)
     ran = []
     for stage in recipe.stages:

@@ -76,6 +76,7 @@ class RunResult:
     steps_this_run: int  # env steps trained by this call of train() (less than env_steps on resume)
     interrupted: bool
     last_metrics: dict
+    eval_s: float = 0.0  # time in the periodic evaluations (TrainConfig.validation), their compile included
 
 
 def enable_compilation_cache(cache_dir: str | None = None) -> str:
@@ -117,7 +118,9 @@ def train(config: C.TrainConfig | None = None, out_dir: str | os.PathLike | None
     run_dir.mkdir(parents=True, exist_ok=True)
     store = rundir.Checkpoints(run_dir / "checkpoints", config.keep_checkpoints, write_digests=primary)
     try:
-        return _Run(config, run_dir, trainer, store, primary, progress, tensorboard).go(resume, initial, max_calls)
+        run = _Run(config, run_dir, trainer, store, primary, progress, tensorboard)
+        run.validation = _validation(config, env)
+        return run.go(resume, initial, max_calls)
     finally:
         store.close()
 
@@ -151,7 +154,9 @@ class _Run:
         self.spi, self.total = trainer.config.steps_per_iteration, trainer.config.num_iterations
         self.interrupts = _Interrupts()
         self.compiled: dict[int, Any] = {}
-        self.compile_s = 0.0
+        self.compile_s = self.eval_s = 0.0
+        self.validation = None  # evaluate.Validation when TrainConfig.validation.every > 0
+        self.last_eval: dict = {}  # its latest figures (the progress line shows them until the next)
 
     def go(self, resume, initial, max_calls) -> RunResult:
         key = jax.random.PRNGKey(self.config.seed)
@@ -177,7 +182,7 @@ class _Run:
         it = int(state.iteration)
         return RunResult(run_dir=self.run_dir, iterations=it, env_steps=it * self.spi, compile_s=self.compile_s,
                          train_s=train_s, steps_this_run=(it - start_it) * self.spi, interrupted=interrupted,
-                         last_metrics=last)
+                         last_metrics=last, eval_s=self.eval_s)
 
     def _compile_and_init(self, key, state, initial):
         """Compile the chunk program on a thread while ``init`` compiles and runs."""
@@ -217,9 +222,10 @@ class _Run:
                 state, calls, train_s = new_state, calls + 1, train_s + dt
                 it0 = int(state.iteration) - n
                 rows = [_to_row(it0 + i + 1, self.spi, metrics, i, time.perf_counter() - wall0) for i in range(n)]
+                self._validate(state, it0, rows)
                 if log is not None:
                     log.write(rows)
-                last = {**rows[-1], **_episode_means(rows)}
+                last = {**rows[-1], **_episode_means(rows), **self.last_eval}
                 bar.update(int(state.iteration), n * self.spi / dt, last, train_s)
                 if calls % self.config.checkpoint_every == 0:
                     self._save(state)
@@ -236,6 +242,21 @@ class _Run:
         # a signal during the final save of a finished run changes nothing: the run is complete
         interrupted = interrupted or (self.interrupts.pending and int(state.iteration) < self.total)
         return state, last, train_s, interrupted
+
+    def _validate(self, state, it0: int, rows: list) -> None:
+        """The periodic evaluation (``TrainConfig.validation``): when the chunk that ended at
+        ``state.iteration`` crossed a multiple of ``every`` (or ended the run), its last row
+        gets the ``eval/*`` figures; every row has the columns (NaN where not evaluated)."""
+        if self.validation is None:
+            return
+        for r in rows:
+            r.update({k: float("nan") for k in _EVAL_KEYS})
+        it, every = int(state.iteration), self.config.validation.every
+        if it // every > it0 // every or it >= self.total:
+            t = time.perf_counter()
+            self.last_eval = self.validation(state.params)
+            rows[-1].update(self.last_eval)
+            self.eval_s += time.perf_counter() - t
 
     def _save(self, state) -> None:
         it = int(state.iteration)
@@ -285,6 +306,22 @@ def _with_initial_policy(state: ppo.TrainState, params: PolicyParams) -> ppo.Tra
     params = jax.tree_util.tree_map(lambda new, old: jax.device_put(jnp.asarray(new, old.dtype), old.sharding),
                                     params, state.params)
     return state.replace(params=params)
+
+
+_EVAL_KEYS = ("eval/success", "eval/waypoints", "eval/completion_time_s", "eval/crashes",
+              "eval/inverted_from_flight_passed", "eval/inverted_from_flight_reached", "eval/inverted_first_passed")
+
+
+def _validation(config: C.TrainConfig, env: Env):
+    """The run's ``evaluate.Validation`` (None when ``validation.every`` is 0)."""
+    if config.validation.every <= 0:
+        return None
+    if not isinstance(getattr(env, "cfg", None), C.EnvConfig):
+        raise TrainError(f"validation.every > 0: the env {type(env).__name__} is not an ASTER env (no EnvConfig)")
+    from aster_jax.evaluate import Validation
+
+    v = config.validation
+    return Validation(config.ppo.network, env.cfg, v.tracks, v.seed)
 
 
 def _expert(config: C.TrainConfig, env: Env):
@@ -367,6 +404,9 @@ class _Progress:
         for key, label in (("episode/traversals", "trav"), ("episode/success", "success")):
             if key in m:
                 parts.append(f"{label} {m[key]:.2f}")
+        if math.isfinite(m.get("eval/success", float("nan"))):
+            parts.append(f"eval {m['eval/success']:.2f} inv {m['eval/inverted_from_flight_passed']:.0f}/"
+                         f"{m['eval/inverted_from_flight_reached']:.0f}")
         parts.append(f"{elapsed:.0f}s<{eta:.0f}s")
         line = " | ".join(parts)
         self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")

@@ -1,0 +1,57 @@
+"""The screening runs of issue 35 ("learn inverted flight from scratch"): one arm, one seed,
+from scratch, at a fixed budget, scored during training by the protocol's validation tracks
+(``TrainConfig.validation``) and afterwards by ``aster-jax eval RUN --track random --seed 2``.
+
+    .venv/bin/python experiments/inverted/screen.py ARM --seed S --out runs/screen/ARM-sS
+
+Runs again with the same arguments resume the run. Arms: ``ARMS`` below; each is overrides of
+the screening baseline (the issue's first screens: the default preset, the heading-frame
+observation, a 2 s stall limit, 4e7 env-steps) and, where the task changes, a plug-in env from
+``plugins.py`` (the package is not changed by a screen).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import plugins  # noqa: E402
+
+from aster_jax import config as C  # noqa: E402
+from aster_jax import train  # noqa: E402
+from aster_jax.env import AsterEnv  # noqa: E402
+
+BASELINE = ["env.obs.frame=heading", "env.episode.waypoint_timeout_s=2.0", "ppo.total_env_steps=40000000",
+            "validation.every=100", "validation.tracks=100", "validation.seed=2"]
+
+ARMS = {
+    "baseline": ([], AsterEnv),
+    "looptop50": ([], lambda cfg: plugins.LoopTopEnv(cfg, share=0.5)),
+    "looptop100": ([], lambda cfg: plugins.LoopTopEnv(cfg, share=1.0)),
+}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("arm", choices=sorted(ARMS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--set", dest="extra", action="append", default=[], help="more overrides (a smaller test)")
+    args = ap.parse_args(argv)
+    overrides, make_env = ARMS[args.arm]
+    out = Path(args.out)
+    if (out / "config.json").exists():
+        cfg = train.rundir.read_config(out)
+        result = train.train(None, resume=out, env=make_env(cfg.env))
+    else:
+        cfg = C.apply_overrides(C.preset("default"), BASELINE + overrides + [f"seed={args.seed}"] + args.extra)
+        result = train.train(cfg, out, env=make_env(cfg.env))
+    print(f"{args.arm} seed {args.seed}: {result.env_steps} env-steps, compile {result.compile_s:.0f} s, "
+          f"train {result.train_s:.0f} s, eval {result.eval_s:.0f} s; last: "
+          + ", ".join(f"{k} {v:.3g}" for k, v in result.last_metrics.items() if k.startswith("eval/")))
+    return 130 if result.interrupted else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
