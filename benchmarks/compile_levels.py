@@ -20,7 +20,8 @@ import sys
 
 _CHILD = r"""
 import json, time, jax
-from aster_jax.env import AsterEnv, EnvConfig
+from aster_jax.config import EnvConfig
+from aster_jax.env import AsterEnv
 env = AsterEnv(EnvConfig())
 N, T = 256, 200
 def run(key):

@@ -48,7 +48,8 @@ import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P  # noqa: E402
 
 from aster_jax import hdss  # noqa: E402
-from aster_jax.env import AsterEnv, EnvConfig  # noqa: E402
+from aster_jax.config import EnvConfig  # noqa: E402
+from aster_jax.env import AsterEnv  # noqa: E402
 
 
 AXIS = "envs"

@@ -14,15 +14,19 @@ import time
 
 import jax
 
-from aster_jax import evaluate
+from aster_jax import evaluate, report
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("policy")
+    ap.add_argument("policy", help="run directory, its policy/ folder or a checkpoint")
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 50, 200, 800])
     args = ap.parse_args()
-    policy, env_config, _ = evaluate.load_eval_policy(args.policy)
+    try:
+        saved = report.load_policy(args.policy)  # the policy and its run's env config
+    except evaluate.EvalError as e:
+        ap.error(str(e))
+    policy, env_config = saved.policy, saved.env_config
     print(f"machine: {os.cpu_count()} CPUs, backend {jax.default_backend()}; load {os.getloadavg()[0]:.1f}")
     print("| tracks | first call (compile + run) [s] | run [s] | tracks/s | env-steps/s |")
     print("|---:|---:|---:|---:|---:|")

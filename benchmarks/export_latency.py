@@ -3,10 +3,11 @@
 
 Rows, each timed call by call (``time.perf_counter_ns`` / ``std::chrono::steady_clock``) after
 a warm-up, on one thread (``torch.set_num_threads(1)``, ``at::set_num_threads(1)``):
-* torch eager ``TorchPolicy.forward`` on a ready (37,) float32 tensor, under ``inference_mode``;
+* torch eager ``TorchPolicy.forward`` on a ready (37,) float32 tensor (38 for a policy with
+  ``env.obs.height``), under ``inference_mode``;
 * the TorchScript file (``torch.jit.load``) from Python, the same way;
 * the TorchScript file from numpy to numpy (``from_numpy`` + forward + ``.numpy()``);
-* the jitted JAX policy (``train.Policy``, one observation, ``block_until_ready``) for reference;
+* the jitted JAX policy (``rundir.Policy``, one observation, ``block_until_ready``) for reference;
 * C++: ``deploy/aster_policy_check`` (built by ``deploy/build_and_check.sh``, build time listed).
 
 Usage (from the repository root)::
@@ -32,7 +33,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from aster_jax import export, train  # noqa: E402
+from aster_jax import export, rundir  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,14 +69,16 @@ def main() -> int:
     policy_path = args.policy
     if policy_path is None:
         policy_path = work / "demo_run"
-        train.save_policy(policy_path / "policy", *export.demo_policy())
+        rundir.save_policy(policy_path / "policy", *export.demo_policy())
     out = work / "export"
     t0 = time.perf_counter()
     result = export.export_policy(policy_path, out)
     export_s = time.perf_counter() - t0
 
-    obs_in = np.fromfile(out / "check_observations.f32", "<f4").reshape(-1, 37)[:1].copy()
-    env_obs = obs_in / export.observation_scale()
+    # The module's inputs (physical units) and the env's scaled observations, per the sidecar.
+    n_obs = result.sidecar["observation"]["size"]
+    obs_in = np.fromfile(out / "check_observations.f32", "<f4").reshape(-1, n_obs)[:1].copy()
+    env_obs = obs_in / np.asarray(result.sidecar["observation"]["env_to_input"], np.float32)
     x = torch.from_numpy(obs_in[0].copy())
     eager = export.load_exported(out)
     scripted = export.load_exported(out, scripted=True)

@@ -48,6 +48,7 @@ import jax  # noqa: E402
 
 from aster_jax import evaluate as ev  # noqa: E402
 from aster_jax import plots  # noqa: E402
+from aster_jax import report as rp  # noqa: E402
 from aster_jax import tracks as tr  # noqa: E402
 
 # ----------------------------------------------------------------------------- the paper's numbers
@@ -105,7 +106,7 @@ def _header(title: str, args, policy: str | None) -> list[str]:
 
 
 def _f(v, nd=2) -> str:
-    return ev._fmt(v, nd)
+    return rp._fmt(v, nd)
 
 
 def _out(args) -> Path:
@@ -122,8 +123,10 @@ def _write_csv(path: Path, header, rows) -> None:
 
 
 def _load(args):
-    policy, base, _ = ev.load_eval_policy(args.policy)
-    return policy, base
+    """``(policy, env_config)``: the saved policy and the env config of its run
+    (``report.load_policy``: ``EvalError`` if it is not an ASTER policy)."""
+    saved = rp.load_policy(args.policy)
+    return saved.policy, saved.env_config
 
 
 # ----------------------------------------------------------------------------- Table II + Fig. 4
@@ -136,33 +139,33 @@ def _fly_named(args, names):
 
 
 def table2(args) -> list[Path]:
-    out = _out(args)
     names = list(PAPER_TABLE2)
     tracks, res = _fly_named(args, names)
+    out = _out(args)
     header = ["track", "WPs", "passed", "result", "time s", "paper time s", "avg m/s", "paper avg m/s", "max m/s",
               "paper max m/s", "payload above rotor s", "mean gate attitude error deg"]
     rows = []
     for n, m in zip(names, res.metrics):
         wp, t, avg, mx = PAPER_TABLE2[n]
         att = [a for a in m["gate_att_err_deg"] if a is not None]
-        rows.append([n, wp, m["waypoints_passed"], ev.result_line(m), m["completion_time_s"], t, m["avg_speed_mps"],
+        rows.append([n, wp, m["waypoints_passed"], rp.result_line(m), m["completion_time_s"], t, m["avg_speed_mps"],
                      avg, m["max_speed_mps"], mx, m["payload_above_rotor_s"], float(np.mean(att)) if att else None])
     _write_csv(out / "table2_tracks.csv", header, rows)
-    titles = [f"({chr(97 + i)}) {n}: {ev.result_line(m)}" for i, (n, m) in enumerate(zip(names, res.metrics))]
+    titles = [f"({chr(97 + i)}) {n}: {rp.result_line(m)}" for i, (n, m) in enumerate(zip(names, res.metrics))]
     plots.plot_flights_3d(res.flights, tracks, titles, path=out / "fig4_tracks.png", show_upright=False)
     for n, f, t, m in zip(names, res.flights, tracks, res.metrics):
-        plots.plot_flight_3d(f, t, path=out / f"fig4_{n}.png", title=f"{n}: {ev.result_line(m)}")
+        plots.plot_flight_3d(f, t, path=out / f"fig4_{n}.png", title=f"{n}: {rp.result_line(m)}")
     md = _header("Table II: performance on the named tracks (and Fig. 4)", args, args.policy)
-    md += [ev.markdown_table(header, rows), "",
+    md += [rp.markdown_table(header, rows), "",
            "Time: completion time (last waypoint traversed); speeds: mean and maximum quadrotor speed over the "
            "flight (the paper's velocity statistics refer to the quadrotor). A track that is not completed has no "
            "time. The tracks were designed here to match the paper's descriptions and waypoint counts "
            "(`src/aster_jax/tracks/*.json`); the paper gives no coordinates.", "",
            "Figures: `fig4_tracks.png` (paper style: inverted waypoints only), "
            + ", ".join(f"`fig4_{n}.png`" for n in names) + ".", "", "Per-gate details:", "",
-           ev.track_report(res.metrics)]
+           rp.track_report(res.metrics)]
     (out / "table2_tracks.md").write_text("\n".join(md) + "\n")
-    print(ev.markdown_table(header, rows))
+    print(rp.markdown_table(header, rows))
     return [out / "table2_tracks.md"]
 
 
@@ -172,7 +175,7 @@ def table3(args) -> list[Path]:
     out = _out(args)
     n = args.num_tracks if args.num_tracks else (8 if args.quick else 200)
     # The evaluation protocol's sampler and time limit (SPEC §7), whatever the policy was trained with.
-    tracks = ev.random_tracks(n, 10, ev.paper_sampler(base), seed=args.seed)
+    tracks = ev.random_tracks(n, 10, ev.protocol_config(base), seed=args.seed)
     results: dict[tuple[str, int], dict] = {}
     t0 = time.perf_counter()
     for param in ("m_l", "l"):
@@ -185,7 +188,7 @@ def table3(args) -> list[Path]:
                                      cable_length_scale=s if param == "l" else 1.0, tracks=tracks)
             r = ev.evaluate_tracks(policy, tracks, cfg, seed=args.seed)
             results[(param, v)] = r.summary()
-            print(f"{param} {v:+d} %: {ev.summary_line(results[(param, v)])}  ({r.wall_s:.1f} s)", flush=True)
+            print(f"{param} {v:+d} %: {rp.summary_line(results[(param, v)])}  ({r.wall_s:.1f} s)", flush=True)
     wall = time.perf_counter() - t0
     csv_rows = []
     for param in ("m_l", "l"):
@@ -215,13 +218,13 @@ def table3(args) -> list[Path]:
     plots.plot_robustness(VARIATIONS, ours, paper, path=out / "table3_robustness.png",
                           title=f"robustness: {n} random 10-waypoint tracks per point (grey: training DR range)")
     md = _header("Table III: robustness to payload mass and cable length (SR / T)", args, args.policy)
-    md += [f"{n} random tracks of 10 waypoints (training sampler, seed {args.seed}; track i = "
-           f"`tracks.random_track(fold_in(PRNGKey({args.seed}), i), 10)`), the same tracks at every point; one "
-           "parameter varied at a time from its nominal value (m_l = 35 g, l = 0.4 m); training randomised both "
-           f"+-20 %. SR: all 10 waypoints passed without a crash within the time limit of {tracks[0].time_limit_s:g} s "
-           "(the evaluation protocol's, `EnvConfig().episode_length_s`; the paper gives none); T: mean completion "
-           "time of the successful tracks.",
-           "", ev.markdown_table(["variation", "m_l (ours)", "m_l (paper)", "l (ours)", "l (paper)"], rows), "",
+    md += [f"{n} random tracks of 10 waypoints (the evaluation protocol's sampler, `sampler.SamplerConfig()`, "
+           f"seed {args.seed}; track i = `tracks.random_track(fold_in(PRNGKey({args.seed}), i), 10)`), the same "
+           "tracks at every point; one parameter varied at a time from its nominal value (m_l = 35 g, l = 0.4 m); "
+           f"training randomised both +-20 %. SR: all 10 waypoints passed without a crash within the time limit "
+           f"of {tracks[0].time_limit_s:g} s (the evaluation protocol's, `EpisodeConfig().length_s`; the paper "
+           "gives none); T: mean completion time of the successful tracks.",
+           "", rp.markdown_table(["variation", "m_l (ours)", "m_l (paper)", "l (ours)", "l (paper)"], rows), "",
            f"Evaluation wall time: {wall:.1f} s. Details (crashes, time-outs, waypoints passed): "
            "`table3_robustness.csv`; figure: `table3_robustness.png`."]
     (out / "table3_robustness.md").write_text("\n".join(md) + "\n")
@@ -230,30 +233,31 @@ def table3(args) -> list[Path]:
 
 # ----------------------------------------------------------------------------- Table IV
 def table4(args) -> list[Path]:
-    out = _out(args)
     names = list(PAPER_TABLE4)
     tracks, res = _fly_named(args, names)
+    out = _out(args)
     header = ["track", "WPs", "passed", "result", "time s", "paper time s (sim)", "max m/s", "paper max m/s (sim)",
               "payload above rotor s"]
-    rows = [[n, m["n_waypoints"], m["waypoints_passed"], ev.result_line(m), m["completion_time_s"], PAPER_TABLE4[n][0],
+    rows = [[n, m["n_waypoints"], m["waypoints_passed"], rp.result_line(m), m["completion_time_s"], PAPER_TABLE4[n][0],
              m["max_speed_mps"], PAPER_TABLE4[n][1], m["payload_above_rotor_s"]] for n, m in zip(names, res.metrics)]
     _write_csv(out / "table4_loops.csv", header, rows)
-    titles = [f"{n}: {ev.result_line(m)}" for n, m in zip(names, res.metrics)]
+    titles = [f"{n}: {rp.result_line(m)}" for n, m in zip(names, res.metrics)]
     plots.plot_flights_3d(res.flights, tracks, titles, path=out / "table4_loops.png")
     md = _header("Table IV (simulation column): loops", args, args.policy)
-    md += [ev.markdown_table(header, rows), "",
+    md += [rp.markdown_table(header, rows), "",
            "The paper's real-world column (1.34 s / 4.01 m/s; 3.14 s / 6.63 m/s) needs the vehicle. The loop "
            "tracks' waypoints were chosen here (`single_loop.json`, `double_loops.json`); the paper gives none.",
-           "", "Figure: `table4_loops.png`.", "", ev.track_report(res.metrics)]
+           "", "Figure: `table4_loops.png`.", "", rp.track_report(res.metrics)]
     (out / "table4_loops.md").write_text("\n".join(md) + "\n")
-    print(ev.markdown_table(header, rows))
+    print(rp.markdown_table(header, rows))
     return [out / "table4_loops.md"]
 
 
 # ----------------------------------------------------------------------------- Fig. 5
 def fig5(args) -> list[Path]:
     from aster_jax import ppo
-    from aster_jax.env import AsterEnv, EnvConfig
+    from aster_jax.config import EnvConfig
+    from aster_jax.env import AsterEnv
 
     out = _out(args)
     if args.quick:
@@ -268,7 +272,7 @@ def fig5(args) -> list[Path]:
     variants = {"with HDSS": 0.9, "w/o HDSS": 0.0}
     curves, timing = {}, {}
     for name, frac in variants.items():
-        env = AsterEnv(base.replace(hdss=dataclasses.replace(base.hdss, hdss_fraction=frac)))
+        env = AsterEnv(dataclasses.replace(base, hdss=dataclasses.replace(base.hdss, hdss_fraction=frac)))
         fn = jax.jit(jax.vmap(ppo.make_train(pcfg, env)))
         t0 = time.perf_counter()
         compiled = fn.lower(keys).compile()
@@ -317,11 +321,11 @@ def fig5(args) -> list[Path]:
     md += [f"PPO (`ppo.make_train`, `jax.vmap` over {args.seeds} seeds, trained together), the same budget for "
            f"both variants: {pcfg.total_env_steps:,} env steps per seed = {it} iterations x {pcfg.num_envs} envs x "
            f"{pcfg.unroll_length} steps, {pcfg.num_minibatches} minibatches, {pcfg.num_epochs} epochs; env: "
-           f"`EnvConfig()` with `hdss.hdss_fraction` 0.9 (with HDSS: 90 % HDSS seeds, 10 % hover) or 0.0 (w/o "
+           f"`EnvConfig()` with `env.hdss.hdss_fraction` 0.9 (with HDSS: 90 % HDSS seeds, 10 % hover) or 0.0 (w/o "
            f"HDSS: hover at random workspace positions). Seeds: PRNGKey({args.seed}) split {args.seeds} ways, the "
            f"same for both. Episode metrics are averaged over the episodes that ended in an iteration.",
            "", f"Final values (mean over the last {tail} iteration(s) per seed; mean +- std over seeds):", "",
-           ev.markdown_table(["variant", "return", "episode length [steps]", "traversals"], summary
+           rp.markdown_table(["variant", "return", "episode length [steps]", "traversals"], summary
                              + [["difference (with - w/o)"] + diff, ["ratio (with / w/o, if both > 0)"] + ratio]), "",
            f"Paper: {PAPER_FIG5} (4.1e8 env steps, 8,192 envs, one RTX 5090, 25 min).", "",
            "Wall time: " + "; ".join(f"{n}: compile {a:.1f} s, train {b:.1f} s" for n, (a, b) in timing.items()) + ".",

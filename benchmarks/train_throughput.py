@@ -1,6 +1,6 @@
 """End-to-end PPO training throughput: aster_jax.ppo against brax's ``ppo.train``.
 
-Both trainers train on the same env (AsterEnv by default) with the same number of
+Both trainers train on the same env (AsterEnv, the default preset's) with the same number of
 environments, unroll length, minibatches and epochs, the same 2 x 128 tanh networks and a
 tanh-normal policy, in ONE subprocess with the persistent compilation cache off (cold
 compile). aster_jax compiles first; then brax's ``ppo.train`` runs and, between its epochs
@@ -105,10 +105,13 @@ def _max_rss_gib() -> float:
 
 # ----------------------------------------------------------------------------- children
 def _make_env(task: str):
-    from aster_jax import train as T
+    """The ``default`` preset's ``TrainConfig`` and its env (``task`` is always "aster", the
+    package's only task since 2026-12-22; ``--task`` checks it)."""
+    from aster_jax import config as C
+    from aster_jax.env import AsterEnv
 
-    cfg = T.apply_overrides(T.preset("default"), [f"task={task}"])
-    return cfg, cfg.make_env()
+    cfg = C.preset("default")
+    return cfg, AsterEnv(cfg.env)
 
 
 def build_ours(a):
@@ -159,17 +162,10 @@ def child_both(a) -> dict:
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as brax_ppo
 
+    from aster_jax.env import wrap_for_brax_training as wrap
+
     timed_call, ours = build_ours(a)
     cfg, env = _make_env(a.task)
-    if a.task == "aster":
-        from aster_jax.env import wrap_for_brax_training as wrap
-    else:
-        from brax.envs.wrappers import training as bt
-
-        def wrap(env, **_):
-            from aster_jax.env import EpisodeStatsWrapper
-
-            return EpisodeStatsWrapper(bt.VmapWrapper(env))
     p = cfg.ppo
     # brax "epochs" of iters_per_call training steps; the first two compile (the second call
     # recompiles for the donated, committed state), the rest are timed
@@ -233,7 +229,8 @@ def _uptime() -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--task", default="aster")
+    ap.add_argument("--task", default="aster", choices=["aster"],
+                    help="the env (only 'aster' since 2026-12-22; kept for the recorded commands)")
     ap.add_argument("--num-envs", type=int, default=512)
     ap.add_argument("--unroll", type=int, default=32)
     ap.add_argument("--minibatches", type=int, default=8)

@@ -1,13 +1,13 @@
-"""Evaluation (aster_jax.evaluate, plots): metrics of scripted flights worked out by hand,
-batch == one by one, determinism, the random tracks == the training sampler, the eval CLI
-on an untrained policy, and one-line errors for bad input.
+"""Evaluation (aster_jax.evaluate, report, plots): metrics of scripted flights worked out by
+hand, the gate kinds of ``summarize`` counted by hand, batch == one by one, determinism, the
+random tracks == the training sampler, the eval CLI on an untrained policy, and one-line
+errors for bad input.
 
 Scripted flights: no drag, no domain randomisation, hover thrust, upright, payload hanging
 straight below, both bodies moving at the same velocity -> the system moves at exactly that
 constant velocity (thrust (m_q + m_l) g balances gravity, tension m_l g holds the payload).
 """
 
-import argparse
 import dataclasses
 import json
 import math
@@ -18,12 +18,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from aster_jax import cli
+from aster_jax import config as C
 from aster_jax import dynamics as dyn
 from aster_jax import evaluate as ev
-from aster_jax import hdss, so3
+from aster_jax import hdss, networks, rundir
+from aster_jax import report as rp
 from aster_jax import tracks as tr
-from aster_jax.env import AsterEnv, EnvConfig
+from aster_jax.config import EnvConfig
+from aster_jax.env import AsterEnv
 from aster_jax.networks import NetworkConfig, make_networks
+from aster_jax.sampler import SamplerConfig
 
 HOVER_ACTION = np.array([2.0 / 3.5 - 1.0, 0.0, 0.0, 0.0], np.float32)  # T_cmd = T_max / 3.5 = (m_q + m_l) g
 CFG = EnvConfig(randomize={}, dynamics={"drag_q": 0.0}, hdss=hdss.HDSSConfig(hdss_fraction=0.0))
@@ -113,46 +118,84 @@ def test_metrics_and_summary_of_an_evaluation():
     assert s["crash_causes"] == {"quad_wall": 1, "payload_wall": 1}
 
 
+def _gates(inverted, times):
+    """A synthetic metrics dict: gates of kind ``inverted`` passed at ``times`` (None: not)."""
+    passed = sum(t is not None for t in times)
+    done = passed == len(times)
+    return {"track": "t", "n_waypoints": len(times), "gate_inverted": list(inverted), "gate_time_s": list(times),
+            "waypoints_passed": passed, "success": done, "crashed": not done, "crash_cause": "" if done else "quad_ground",
+            "timed_out": False, "completion_time_s": times[-1] if done else None, "avg_speed_mps": 2.0,
+            "max_speed_mps": 4.0, "payload_above_rotor_s": 0.0}
+
+
+def test_gate_kinds_of_a_summary_counted_by_hand():
+    """``gate_kinds``: a gate is reached when the gate before it was passed; its kind is
+    ``inverted_first`` (gate 0, inverted), ``after_inverted`` (the gate before was inverted),
+    else ``inverted_from_flight`` / ``upright_from_flight``; an upright first gate counts for none."""
+    U, I, x = False, True, None
+    metrics = [
+        # up0 (none) passed; inv1 from flight passed; up2 after inverted passed; inv3 from flight
+        # missed; inv4 after a missed gate: not reached
+        _gates([U, I, U, I, I], [0.5, 1.0, 1.5, x, x]),
+        # inv0 first passed; up1 after inverted passed; up2 upright from flight missed; inv3 not reached
+        _gates([I, U, U, I], [0.7, 1.2, x, x]),
+        # inv0 first missed; gate 1 after it is not reached, even if it were marked passed
+        _gates([I, I], [x, 0.9]),
+        # up1 upright from flight passed; inv2 from flight missed
+        _gates([U, U, I], [0.4, 0.8, x]),
+        # every gate passed: up0 (none), up1 upright from flight, inv2 from flight, inv3 after inverted
+        _gates([U, U, I, I], [0.3, 0.6, 0.9, 1.2]),
+    ]
+    want = {"inverted_from_flight": {"reached": 4, "passed": 2}, "upright_from_flight": {"reached": 3, "passed": 2},
+            "after_inverted": {"reached": 3, "passed": 3}, "inverted_first": {"reached": 2, "passed": 1}}
+    assert ev.gate_kinds(metrics) == want
+    s = ev.summarize(metrics)
+    assert {k: s[k] for k in want} == want
+    assert s["tracks"] == 5 and s["successes"] == 1 and s["crashes"] == 4
+    assert rp.summary_line(s).endswith("inverted gates from flight 2/4")
+    assert ev.gate_kinds([]) == {k: {"reached": 0, "passed": 0} for k in want}
+    # a first gate is reached from the hover start: an inverted one counts (inverted_first)
+    # even when missed, an upright one for no kind
+    assert ev.gate_kinds([_gates([U], [x])]) == {k: {"reached": 0, "passed": 0} for k in want}
+    assert ev.gate_kinds([_gates([I], [x])])["inverted_first"] == {"reached": 1, "passed": 0}
+
+
 def test_random_tracks_equal_the_training_sampler():
     cfg = EnvConfig()
     batch = ev.random_tracks(6, 10, cfg, seed=3)
     for i in (0, 5):
-        ref = tr.random_track(jax.random.fold_in(jax.random.PRNGKey(3), i), 10, cfg)
+        ref = tr.random_track(jax.random.fold_in(jax.random.PRNGKey(3), i), 10, cfg.sampler, cfg.episode.length_s)
         np.testing.assert_array_equal(batch[i].pos, ref.pos)
         np.testing.assert_array_equal(batch[i].rot, ref.rot)
         np.testing.assert_array_equal(batch[i].resolved_start()[0], ref.resolved_start()[0])
-        assert batch[i].time_limit_s == ref.time_limit_s == cfg.episode_length_s
+        assert batch[i].time_limit_s == ref.time_limit_s == cfg.episode.length_s
 
 
 def test_random_eval_tracks_are_the_papers_whatever_the_run_trained_on():
-    """Sampler options that are not in the paper (training aids), and the run's own values of
-    the protocol's options, leave ``--track random`` alone unless ``run_sampler`` asks for them."""
-    aided = EnvConfig(wp_min_separation=1.0, wp_height_inverted_lo=1.5, wp_inverted_max_drop=0.0)
+    """The run's own values of the protocol's sampler options and time limit leave ``--track
+    random`` alone (``protocol_config``) unless ``run_sampler`` asks for them."""
     paper = ev.resolve_tracks("random", 4, 10, 3, EnvConfig())
-    for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, aided), paper):
-        np.testing.assert_array_equal(a.pos, b.pos)
-    for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_tilt_share=0.5)), paper):
-        np.testing.assert_array_equal(a.rot, b.rot)  # no tilted gates either
-    tilted = ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_tilt_share=0.5), run_sampler=True)
-    assert not np.allclose(np.stack([t.rot for t in tilted]), np.stack([t.rot for t in paper]))
-    for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_ahead_share=1.0)), paper):
-        np.testing.assert_array_equal(a.pos, b.pos)  # no forced forward legs either
-    ahead = ev.resolve_tracks("random", 4, 10, 3, EnvConfig(wp_ahead_share=1.0), run_sampler=True)
-    assert not np.allclose(np.stack([t.pos for t in ahead]), np.stack([t.pos for t in paper]))
-    # nor does the rest of the protocol: the inverted share, offsets, heights, region, heading
-    # noise and the 10 s limit stay EnvConfig's defaults (a run trained on other values)
-    other = EnvConfig(p_inverted=0.9, wp_offset_xy=1.0, wp_height=(1.0, 2.0), wp_region_xy=3.0,
-                      heading_noise_deg=0.0, episode_length_s=4.0)
+    # the inverted share, offsets, heights, region, heading noise and the 10 s limit stay the
+    # protocol's (SamplerConfig's and EpisodeConfig's defaults) for a run trained on other values
+    other = dataclasses.replace(
+        EnvConfig(), sampler=SamplerConfig(p_inverted=0.9, offset_xy=1.0, height=(1.0, 2.0), region_xy=3.0,
+                                           heading_noise_deg=0.0),
+        episode=dataclasses.replace(EnvConfig().episode, length_s=4.0))
+    proto = ev.protocol_config(other)
+    assert proto.sampler == SamplerConfig() and proto.episode.length_s == 10.0
+    assert proto.episode.workspace_lo == other.episode.workspace_lo and proto.obs == other.obs
     for a, b in zip(ev.resolve_tracks("random", 4, 10, 3, other), paper):
         np.testing.assert_array_equal(a.pos, b.pos)
         np.testing.assert_array_equal(a.rot, b.rot)
         assert a.time_limit_s == b.time_limit_s == 10.0
     mine = ev.resolve_tracks("random", 4, 10, 3, other, run_sampler=True)
     assert np.concatenate([t.inverted for t in mine]).mean() > 0.6 and mine[0].time_limit_s == 4.0
-    own = ev.resolve_tracks("random", 4, 10, 3, aided, run_sampler=True)
-    inv = np.concatenate([t.inverted for t in own]).astype(bool)
-    assert np.concatenate([t.pos[:, 2] for t in own])[inv].min() >= 1.5
-    assert not np.allclose(np.stack([t.pos for t in own]), np.stack([t.pos for t in paper]))
+    pos = np.concatenate([t.pos for t in mine])
+    assert pos[:, 2].min() >= 1.0 and pos[:, 2].max() <= 2.0 and np.abs(pos[:, :2]).max() <= 3.0
+    assert not np.allclose(np.stack([t.pos for t in mine]), np.stack([t.pos for t in paper]))
+    # the paper's heights and region: its random walk leaves the run's narrower ones
+    paper_pos = np.concatenate([t.pos for t in paper])
+    assert paper_pos[:, 2].min() < 1.0 or paper_pos[:, 2].max() > 2.0 or np.abs(paper_pos[:, :2]).max() > 3.0
 
 
 def _random_linear_policy():
@@ -200,20 +243,16 @@ def test_eval_env_config_scales_payload_mass_and_cable_length():
 
 @pytest.fixture(scope="module")
 def untrained_policy(tmp_path_factory):
-    from aster_jax import train
-
     run = tmp_path_factory.mktemp("run")
     net = NetworkConfig()
-    train.save_policy(run / "policy", net, make_networks(net).init(jax.random.PRNGKey(0)))
+    rundir.save_policy(run / "policy", net, make_networks(net).init(jax.random.PRNGKey(0)))
     # a run directory's config.json: eval reads the env config the policy was trained with
-    (run / "config.json").write_text(json.dumps({"task": "aster", "env": EnvConfig(episode_length_s=4.0).to_dict()}))
+    rundir.write_config(run, C.override(C.TrainConfig(), "env.episode.length_s", 4.0))
     return run
 
 
 def _eval(argv):
-    p = argparse.ArgumentParser()
-    ev.add_eval_arguments(p)
-    return ev.run_eval(p.parse_args(argv))
+    return cli.main(["eval", *argv])
 
 
 def test_eval_cli_on_an_untrained_policy_writes_figure_animation_and_report(untrained_policy, tmp_path, capsys):
@@ -238,7 +277,7 @@ def test_eval_cli_on_an_untrained_policy_writes_figure_animation_and_report(untr
     # the untrained policy (action ~ 0: thrust T_max / 2 = 1.75 g) climbs into the ceiling
     assert data["tracks"][0]["crash_cause"] == "quad_wall" and data["tracks"][0]["waypoints_passed"] == 0
     # random tracks take the run's episode length (4 s) as their time limit
-    assert ev.random_tracks(1, 3, ev.load_eval_policy(untrained_policy)[1])[0].time_limit_s == 4.0
+    assert ev.random_tracks(1, 3, rp.load_policy(untrained_policy).env_config)[0].time_limit_s == 4.0
     lines = (out / "metrics.csv").read_text().splitlines()
     assert len(lines) == 6 and lines[0].startswith("track,")
 
@@ -254,7 +293,7 @@ def test_eval_cli_time_limit_overrides_every_tracks_limit(untrained_policy, tmp_
     assert [m["timed_out"] for m in data["tracks"]] == [True, True]
     assert [m["flight_time_s"] for m in data["tracks"]] == pytest.approx([0.5, 0.5])
     assert "Time limit: 0.5 s for every track (--time-limit)." in (out / "report.md").read_text()
-    assert ev.limits_line(ev.random_tracks(2, 3) + [tr.named_track("ribbon")]) == (
+    assert rp.limits_line(ev.random_tracks(2, 3) + [tr.named_track("ribbon")]) == (
         f"random tracks 10 s, ribbon {tr.named_track('ribbon').time_limit_s:g} s")
 
 
@@ -301,27 +340,45 @@ def test_reproduce_paper_table4_quick_writes_markdown_csv_and_figure(untrained_p
     assert rp.main(["table2", str(tmp_path / "nope"), "--quick", "--out", str(tmp_path)]) == 2
 
 
-def test_a_height_observation_policy_flies_as_the_37_value_one_it_was_widened_from(tmp_path):
-    """``env.obs_height``: P42 (the policy shipped before Q7hs, 37 inputs) widened to 38 inputs (zero weights on the height,
-    ``train.widen_observation``), saved with an ``obs_height`` run config, is loaded by
-    ``load_eval_policy`` with that config and flies the ribbon exactly as P42
-    (same waypoints, time, speeds); without the config it is refused as a 38 -> 4 policy."""
-    from aster_jax import train
+def _without_height(params):
+    """The shipped policy's params without its last input (the height): a 37-value policy."""
+    def narrow(module):
+        first = module["params"]["hidden_0"]
+        return {**module, "params": {**module["params"], "hidden_0": {**first, "kernel": first["kernel"][:37]}}}
 
-    shipped, cfg37, _ = ev.load_eval_policy(Path(__file__).resolve().parents[1] / "results" / "policy" / "stages" / "P42")
-    assert shipped.network.observation_size == 37 and not cfg37.obs_height
+    st = params.obs_stats
+    st = st.replace(mean=st.mean[:37], std=st.std[:37], summed_variance=st.summed_variance[:37])
+    return networks.PolicyParams(policy=narrow(params.policy), value=narrow(params.value), obs_stats=st)
+
+
+def test_a_height_observation_policy_flies_as_the_37_value_one_it_was_widened_from(tmp_path):
+    """``env.obs.height``: a 37-input policy (the shipped one, heading frame, with its height
+    input cut off; it still flies the ribbon) widened to 38 inputs (zero weights on the height,
+    ``networks.widen_observation``), saved with an ``obs.height`` run config, is loaded by
+    ``rp.load_policy`` with that config and flies the ribbon exactly as the 37-input one
+    (same waypoints, time, speeds); with a 37-value run config it is refused as a 38 -> 4 policy."""
+    shipped = rp.load_policy(Path(__file__).resolve().parents[1] / "results" / "policy")
+    assert shipped.policy.network.observation_size == 38 and shipped.env_config.obs.height
+    cfg37 = C.override(shipped.env_config, "obs.height", False)
+    assert cfg37.observation_size == 37 and cfg37.obs.frame == "heading"
+    net37 = dataclasses.replace(shipped.policy.network, observation_size=37)
+    narrow = tmp_path / "narrow"
+    rundir.save_policy(narrow / "policy", net37, _without_height(shipped.policy.params))
+    rundir.write_config(narrow, dataclasses.replace(shipped.config, env=cfg37))
+    saved37 = rp.load_policy(narrow)
+    assert saved37.policy.network.observation_size == 37 and not saved37.env_config.obs.height
     run = tmp_path / "run"
-    train.save_policy(run / "policy", dataclasses.replace(shipped.network, observation_size=38),
-                      train.widen_observation(shipped.params, 38))
-    (run / "config.json").write_text(json.dumps({"task": "aster", "env": cfg37.replace(obs_height=True).to_dict()}))
-    wide, cfg38, _ = ev.load_eval_policy(run)
-    assert cfg38.obs_height and wide.network.observation_size == 38
+    rundir.save_policy(run / "policy", dataclasses.replace(net37, observation_size=38),
+                       networks.widen_observation(saved37.policy.params, 38))
+    rundir.write_config(run, C.override(saved37.config, "env.obs.height", True))
+    wide = rp.load_policy(run)
+    assert wide.env_config.obs.height and wide.policy.network.observation_size == 38
     ribbon = [tr.named_track("ribbon")]
-    a = ev.evaluate_tracks(shipped, ribbon, ev.eval_env_config(cfg37, tracks=ribbon)).metrics[0]
-    b = ev.evaluate_tracks(wide, ribbon, ev.eval_env_config(cfg38, tracks=ribbon)).metrics[0]
+    a = ev.evaluate_tracks(saved37.policy, ribbon, ev.eval_env_config(saved37.env_config, tracks=ribbon)).metrics[0]
+    b = ev.evaluate_tracks(wide.policy, ribbon, ev.eval_env_config(wide.env_config, tracks=ribbon)).metrics[0]
     assert a["success"] and a["waypoints_passed"] == 3
     for k in ("waypoints_passed", "success", "completion_time_s", "avg_speed_mps", "max_speed_mps"):
         assert a[k] == pytest.approx(b[k], abs=1e-4), k
-    (run / "config.json").write_text(json.dumps({"task": "aster", "env": cfg37.to_dict()}))
+    rundir.write_config(run, saved37.config)
     with pytest.raises(ev.EvalError, match="maps 38 -> 4 values, not the ASTER task's 37 -> 4"):
-        ev.load_eval_policy(run)
+        rp.load_policy(run)

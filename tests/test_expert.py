@@ -4,21 +4,45 @@ training run end to end (files, reload, the CLI's errors)."""
 import dataclasses
 import json
 import math
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from aster_jax import cli
+from aster_jax import config as C
 from aster_jax import expert as X
-from aster_jax import so3, train
+from aster_jax import rundir, so3
 from aster_jax import tracks as tr
-from aster_jax.env import EnvConfig
+from aster_jax.config import EnvConfig
+from aster_jax.networks import NetworkConfig, make_networks
 
-SHIPPED = "results/policy"  # the shipped policy (38 observations since Q7hs: env.obs_height)
-P42 = "results/policy/stages/P42"  # the policy shipped before the height stages: 37 observations, the paper's
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = str(ROOT / "results" / "policy")  # the shipped policy: 38 observations (env.obs.height), heading frame
+ASTER_JAX = str(Path(sys.executable).with_name("aster-jax"))  # the console script of this venv
+
+
+@pytest.fixture(scope="module")
+def fresh(tmp_path_factory):
+    """A freshly initialised 37-observation policy (the paper's observation, world frame) in a
+    run directory with the default run config."""
+    run = tmp_path_factory.mktemp("fresh")
+    net = NetworkConfig()
+    rundir.save_policy(run / "policy", net, make_networks(net).init(jax.random.PRNGKey(0)))
+    rundir.write_config(run, C.TrainConfig())
+    return run
+
+
+def _fresh_networks():
+    """``(nets, params)`` of a freshly initialised 37-observation policy."""
+    net = NetworkConfig()
+    nets = make_networks(net)
+    return nets, nets.init(jax.random.PRNGKey(0))
 
 
 def test_gate_cost_by_hand():
@@ -36,18 +60,17 @@ def test_gate_cost_by_hand():
 def test_cases_start_at_an_upright_gate_or_hovering_before_an_inverted_one():
     cfg = X.ExpertConfig(hover_share=0.3)
     env_cfg = EnvConfig()
-    sp = tr.SamplerParams.from_config(env_cfg)
-    cases = jax.vmap(lambda k: X.sample_case(k, env_cfg.dynamics_params(), sp, cfg))(
+    cases = jax.vmap(lambda k: X.sample_case(k, env_cfg.dynamics_params(), env_cfg, cfg))(
         jax.random.split(jax.random.PRNGKey(0), 400))
     hover = np.asarray(cases.hover)
     assert 0.24 < hover.mean() < 0.36
-    np.testing.assert_allclose(np.asarray(cases.problem.gate_rot[:, 2, 2]), -1.0, atol=1e-6)  # all inverted
-    v = np.linalg.norm(np.asarray(cases.problem.state.v_q), axis=1)
+    np.testing.assert_allclose(np.asarray(cases.gate_rot[:, 2, 2]), -1.0, atol=1e-6)  # all inverted
+    v = np.linalg.norm(np.asarray(cases.state.v_q), axis=1)
     assert np.all(v[hover] == 0.0) and np.all((v[~hover] >= 1.0 - 1e-5) & (v[~hover] <= 4.0 + 1e-5))
     # hover cases start 1 m behind the gate (horizontally), gate cases at the upright gate
-    d = np.asarray(cases.problem.gate_pos - cases.problem.state.x_q)
+    d = np.asarray(cases.gate_pos - cases.state.x_q)
     np.testing.assert_allclose(np.linalg.norm(d[hover][:, :2], axis=1), 1.0, atol=1e-4)
-    np.testing.assert_allclose(np.asarray(cases.problem.prev_pos)[~hover], np.asarray(cases.problem.state.x_q)[~hover],
+    np.testing.assert_allclose(np.asarray(cases.prev_pos)[~hover], np.asarray(cases.state.x_q)[~hover],
                                atol=1e-6)
     ls = np.asarray(cases.params.l)
     assert ls.min() >= 0.4 * 0.8 - 1e-6 and ls.max() <= 0.4 * 1.2 + 1e-6 and ls.std() > 0.02
@@ -62,18 +85,18 @@ def test_config_errors():
         X.ExpertConfig(batch=0)
 
 
-def test_train_expert_end_to_end(tmp_path):
-    """Two Adam steps from a 37-observation policy (P42): the expert folder holds a policy that loads,
-    the run's config.json and expert.json with a report per eval; the cases of pass_rate
-    are the ones train_expert reports."""
+def test_train_expert_end_to_end(fresh, tmp_path):
+    """Two Adam steps from a 37-observation policy (freshly initialised): the expert folder
+    holds a policy that loads, the run's config.json and expert.json with a report per eval."""
     cfg = X.ExpertConfig(iterations=2, batch=4, horizon_steps=30, eval_cases=8, eval_steps=40, after_steps=10,
                          eval_every=1)
-    last = X.train_expert(P42, tmp_path / "e", cfg, progress=False)
+    last = X.train_expert(fresh, tmp_path / "e", cfg, progress=False)
     meta = json.loads((tmp_path / "e" / "expert.json").read_text())
     assert [r["iteration"] for r in meta["reports"]] == [0, 1, 2] and meta["config"]["batch"] == 4
-    assert (tmp_path / "e" / "config.json").read_text() == open(f"{P42}/config.json").read()
-    expert = train.load_policy(tmp_path / "e")
-    start = train.load_policy(P42)
+    assert (tmp_path / "e" / "config.json").read_text() == (fresh / "config.json").read_text()
+    expert = rundir.load_policy(tmp_path / "e")
+    start = rundir.load_policy(fresh)
+    assert expert.network == start.network
     obs = np.random.default_rng(0).normal(size=(3, 37)).astype(np.float32)
     delta = np.abs(np.asarray(expert(obs)) - np.asarray(start(obs))).max()
     assert 0.0 < delta < 0.1  # two small steps away from the start
@@ -82,48 +105,50 @@ def test_train_expert_end_to_end(tmp_path):
 
 def test_keep_best_saves_the_policy_of_the_best_report(tmp_path):
     """``keep="best"``: policy/ holds the weights of the report with the highest held-out
-    share (ties: the earlier). Here three large Adam steps lose the start's passes (40 % of
-    the gate cases), so the best is the start itself, not what ``keep="last"`` saves."""
+    share (ties: the earlier). Here three large Adam steps from the shipped policy (38
+    observations) lose the start's passes (measured: 14 of the 16 held-out cases at iteration
+    0, none after), so the best is the start itself, not what ``keep="last"`` saves."""
     kw = dict(iterations=3, batch=4, horizon_steps=30, eval_cases=16, eval_steps=120, after_steps=10, eval_every=1,
               learning_rate=1e-2, hover_share=0.5)
-    best = X.train_expert(P42, tmp_path / "b", X.ExpertConfig(keep="best", **kw), progress=False)
-    last = X.train_expert(P42, tmp_path / "l", X.ExpertConfig(**kw), progress=False)
+    best = X.train_expert(SHIPPED, tmp_path / "b", X.ExpertConfig(keep="best", **kw), progress=False)
+    last = X.train_expert(SHIPPED, tmp_path / "l", X.ExpertConfig(**kw), progress=False)
     meta = json.loads((tmp_path / "b" / "expert.json").read_text())
     reports = meta["reports"]
     assert [r["gate_cases"] + r["hover_cases"] for r in reports] == [16] * 4
     share = [(r["pass_gate"] * r["gate_cases"] + r["pass_hover"] * r["hover_cases"]) / 16 for r in reports]
-    assert share[0] > 0.1 and max(share[1:]) < share[0]  # the situation this test is about
+    assert share[0] > 0.5 and max(share[1:]) < share[0]  # the situation this test is about
     assert meta["best_iteration"] == best["iteration"] == 0 and last["iteration"] == 3
     untimed = lambda rs: [{k: v for k, v in r.items() if k != "seconds"} for r in rs]  # noqa: E731
     assert untimed(reports) == untimed(json.loads((tmp_path / "l" / "expert.json").read_text())["reports"])
-    obs = np.random.default_rng(1).normal(size=(5, 37)).astype(np.float32)
-    act = lambda p: np.asarray(train.load_policy(p)(obs))  # noqa: E731
-    np.testing.assert_array_equal(act(tmp_path / "b"), act(P42))
-    assert np.abs(act(tmp_path / "l") - act(P42)).max() > 1e-3
+    obs = np.random.default_rng(1).normal(size=(5, 38)).astype(np.float32)
+    act = lambda p: np.asarray(rundir.load_policy(p)(obs))  # noqa: E731
+    np.testing.assert_array_equal(act(tmp_path / "b"), act(SHIPPED))
+    assert np.abs(act(tmp_path / "l") - act(SHIPPED)).max() > 1e-3
     with pytest.raises(ValueError, match="keep"):
         X.ExpertConfig(keep="first")
 
 
-def test_cli_refuses_a_missing_policy_in_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "aster_jax.cli", "expert", str(tmp_path / "none"), "--out",
-                           str(tmp_path / "e")], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    last = proc.stderr.strip().splitlines()[-1]
+def test_cli_refuses_a_missing_policy_in_one_line(tmp_path, capsys):
+    rc = cli.main(["expert", str(tmp_path / "none"), "--out", str(tmp_path / "e")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    last = err.strip().splitlines()[-1]
     assert last.startswith("error: ") and "no such policy" in last
     assert not (tmp_path / "e").exists()
 
 
 def test_sigterm_saves_the_expert_so_far(tmp_path):
     """``aster-jax expert`` from the shipped policy (38 observations: the run config's
-    ``env.obs_height``), stopped by SIGTERM mid-training, exits 130 and leaves a loadable
+    ``env.obs.height``), stopped by SIGTERM mid-training, exits 130 and leaves a loadable
     38-observation policy and an expert.json that records the interruption."""
     import signal
 
     out = tmp_path / "e"
-    proc = subprocess.Popen([sys.executable, "-m", "aster_jax.cli", "expert", SHIPPED, "--out", str(out),
+    env = dict(os.environ, PATH=os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
+    proc = subprocess.Popen([ASTER_JAX, "expert", SHIPPED, "--out", str(out),
                              "--iterations", "100000", "--eval-every", "1", "--batch", "4",
                              "--horizon-steps", "20", "--eval-cases", "8", "--eval-steps", "40", "--after-steps", "10"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     for want in (0, 1):  # reports 0 and 1: both programs compiled, training under way
         line = proc.stdout.readline()
         assert line.startswith(f"expert: iteration {want}/100000"), line
@@ -132,7 +157,7 @@ def test_sigterm_saves_the_expert_so_far(tmp_path):
     assert proc.returncode == 130, err[-2000:]
     meta = json.loads((out / "expert.json").read_text())
     assert meta["reports"][-1]["interrupted"] is True and meta["reports"][-1]["iteration"] >= 1
-    assert train.load_policy(out).network.observation_size == train.load_policy(SHIPPED).network.observation_size == 38
+    assert rundir.load_policy(out).network.observation_size == rundir.load_policy(SHIPPED).network.observation_size == 38
 
 
 def test_w_exit_charges_the_first_exit_once_per_step_left():
@@ -142,26 +167,24 @@ def test_w_exit_charges_the_first_exit_once_per_step_left():
     from a plain rollout of ``dynamics.step`` with the same action."""
     from aster_jax import dynamics as dyn
     from aster_jax import env as E
-    from aster_jax.networks import make_networks
 
     env_cfg = EnvConfig()
-    loaded = train.load_policy(P42)
-    nets = make_networks(loaded.network)
-    theta = jax.tree_util.tree_map(lambda x: x, loaded.params.policy)
+    nets, params = _fresh_networks()
+    theta = jax.tree_util.tree_map(lambda x: x, params.policy)
     out_layer = theta["params"]["out"]
     theta["params"]["out"] = {"kernel": jnp.zeros_like(out_layer["kernel"]), "bias": jnp.full_like(out_layer["bias"], -10.0)}
     cfg = X.ExpertConfig(hover_share=1.0, horizon_steps=120)
-    case = X.sample_case(jax.random.PRNGKey(3), env_cfg.dynamics_params(), tr.SamplerParams.from_config(env_cfg), cfg)
-    x0 = case.problem.state.x_q.at[2].set(1.0)
-    case = case.replace(problem=case.problem.replace(state=dyn.hover_state(case.params, x0)))
+    case = X.sample_case(jax.random.PRNGKey(3), env_cfg.dynamics_params(), env_cfg, cfg)
+    x0 = case.state.x_q.at[2].set(1.0)
+    case = case.replace(state=dyn.hover_state(case.params, x0))
     key = jax.random.PRNGKey(0)
     loss = {w: float(X.case_loss(nets, env_cfg, theta, case, key, 0.0, 120, dataclasses.replace(cfg, w_exit=w))[0])
             for w in (0.0, 1.0, 2.5)}
 
     step = jax.jit(dyn.step)
     a = jnp.tanh(jnp.full((4,), -10.0))
-    lo, hi = jnp.asarray(env_cfg.workspace_lo), jnp.asarray(env_cfg.workspace_hi)
-    s = case.problem.state
+    lo, hi = jnp.asarray(env_cfg.episode.workspace_lo), jnp.asarray(env_cfg.episode.workspace_hi)
+    s = case.state
     for t in range(120):
         s = step(case.params, s, a)
         if bool(E.outside_workspace(s.x_q, lo, hi) | E.outside_workspace(s.x_l, lo, hi)):
@@ -178,17 +201,15 @@ def test_w_exit_charges_the_first_exit_once_per_step_left():
 
 
 def _coasting(cfg=X.ExpertConfig(hover_share=1.0)):
-    """P42's network with its output fixed at the hover command, and a case whose vehicle
-    starts level at (0, 0, 2) m moving 2 m/s along x: ``(env_cfg, nets, theta, case, a_hover, s0)``."""
+    """A 37-observation network with its output fixed at the hover command, and a case whose
+    vehicle starts level at (0, 0, 2) m moving 2 m/s along x: ``(env_cfg, nets, theta, case, a_hover, s0)``."""
     from aster_jax import dynamics as dyn
-    from aster_jax.networks import make_networks
 
     env_cfg = EnvConfig()
-    loaded = train.load_policy(P42)
-    nets = make_networks(loaded.network)
-    case = X.sample_case(jax.random.PRNGKey(3), env_cfg.dynamics_params(), tr.SamplerParams.from_config(env_cfg), cfg)
+    nets, params = _fresh_networks()
+    case = X.sample_case(jax.random.PRNGKey(3), env_cfg.dynamics_params(), env_cfg, cfg)
     a_hover = dyn.hover_action(case.params)
-    theta = jax.tree_util.tree_map(lambda x: x, loaded.params.policy)
+    theta = jax.tree_util.tree_map(lambda x: x, params.policy)
     out_layer = theta["params"]["out"]
     theta["params"]["out"] = {"kernel": jnp.zeros_like(out_layer["kernel"]),
                               "bias": jnp.asarray(out_layer["bias"]).at[:4].set(jnp.arctanh(a_hover))}
@@ -211,8 +232,7 @@ def test_w_next_adds_the_soft_minimum_toward_the_next_gate_after_the_pass():
     n = 60
 
     def loss(gate_x, w):
-        c = case.replace(problem=case.problem.replace(state=s0, gate_pos=jnp.array([gate_x, 0.0, 2.0]), gate_rot=eye),
-                         next_pos=next_pos, next_rot=eye)
+        c = case.replace(state=s0, gate_pos=jnp.array([gate_x, 0.0, 2.0]), gate_rot=eye, next_pos=next_pos, next_rot=eye)
         return float(X.case_loss(nets, env_cfg, theta, c, jax.random.PRNGKey(0), 0.0, n,
                                  dataclasses.replace(cfg, w_next=w))[0])
 
@@ -231,39 +251,3 @@ def test_w_next_adds_the_soft_minimum_toward_the_next_gate_after_the_pass():
     softmin = -float(jax.nn.logsumexp(-jnp.asarray(costs)))
     assert softmin > 1.0 and loss(0.5, 1.5) - loss(0.5, 0.0) == pytest.approx(1.5 * softmin, rel=1e-3)
     assert loss(5.0, 1.5) == loss(5.0, 0.0)  # gate out of reach within 0.6 s: no pass, no term
-
-
-def test_w_time_adds_the_time_inside_the_soft_minimum():
-    """The same coasting flight through an upright gate 0.5 m ahead: the loss with
-    ``w_time`` exceeds the one without by soft-min(c_t + w_time t) - soft-min(c_t), the
-    per-step gate costs c_t and the times t = (step + 1) dt recomputed from a plain rollout of
-    ``dynamics.step``; the extra cost lies between w_time dt and w_time n dt, and a gate
-    passed later (1.0 m ahead) costs more of it than one passed sooner."""
-    from aster_jax import dynamics as dyn
-
-    cfg = X.ExpertConfig(hover_share=1.0)
-    env_cfg, nets, theta, case, a_hover, s0 = _coasting(cfg)
-    eye, n = jnp.eye(3), 60
-
-    def loss(gate_x, w):
-        c = case.replace(problem=case.problem.replace(state=s0, gate_pos=jnp.array([gate_x, 0.0, 2.0]), gate_rot=eye),
-                         next_pos=jnp.array([2.5, 0.0, 2.5]), next_rot=eye)
-        return float(X.case_loss(nets, env_cfg, theta, c, jax.random.PRNGKey(0), 0.0, n,
-                                 dataclasses.replace(cfg, w_time=w))[0])
-
-    step = jax.jit(dyn.step)
-    softmin = lambda c: -float(jax.nn.logsumexp(-jnp.asarray(c)))  # noqa: E731
-    t = env_cfg.dt * np.arange(1, n + 1)
-    extra = {}
-    for gate_x in (0.5, 1.0):
-        s, costs = s0, []
-        for _ in range(n):
-            s = step(case.params, s, a_hover)
-            costs.append(float(X.gate_cost(s.x_q, s.v_q, so3.quat_to_rot(s.quat), jnp.array([gate_x, 0.0, 2.0]), eye,
-                                           cfg.w_vz)))
-        costs = np.asarray(costs)
-        want = softmin(costs + 3.0 * t) - softmin(costs)
-        assert 3.0 * env_cfg.dt < want < 3.0 * n * env_cfg.dt
-        extra[gate_x] = loss(gate_x, 3.0) - loss(gate_x, 0.0)
-        assert extra[gate_x] == pytest.approx(want, rel=1e-3, abs=1e-4)
-    assert extra[1.0] > extra[0.5] + 0.5  # the farther gate is reached ~0.25 s later: ~0.75 more

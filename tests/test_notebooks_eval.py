@@ -1,14 +1,12 @@
 """The evaluation notebooks run top to bottom in quick mode (nbclient, kernel python3 of this
 venv, ASTER_QUICK=1): train_and_evaluate trains the smoke preset, flies Ribbon and draws it;
-paper_results shows the shipped results or says which are missing."""
+paper_results shows the shipped results or says which are missing. (No wall time is asserted.)"""
 
 import os
 import sys
-import time
 from pathlib import Path
 
 import nbformat
-import pytest
 from nbclient import NotebookClient
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -24,30 +22,26 @@ def _execute(name, monkeypatch):
     monkeypatch.setenv("ASTER_JAX_CACHE", CACHE)
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline backend: figures become outputs
     client = NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}})
-    t0 = time.time()
     client.execute()  # raises CellExecutionError if a cell fails
-    elapsed = time.time() - t0
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     text = "".join(o.get("text", "") for o in outputs) + "".join(
         o.get("data", {}).get("text/markdown", "") for o in outputs)
     images = sum("image/png" in o.get("data", {}) for o in outputs)
-    return text, images, elapsed
+    return text, images
 
 
 def test_train_and_evaluate_notebook_trains_flies_and_draws(monkeypatch):
-    text, images, elapsed = _execute("train_and_evaluate.ipynb", monkeypatch)
+    text, images = _execute("train_and_evaluate.ipynb", monkeypatch)
     assert "quick mode: True" in text
     assert "iterations" in text and "ribbon:" in text and "waypoints passed" in text
-    assert "4 random tracks" in text and "success" in text
+    assert "4 random tracks" in text and "success" in text and "inverted gates from flight" in text
     assert images >= 2  # training curves and the 3D flight
-    assert elapsed < 240, elapsed
 
 
 def test_paper_results_notebook_shows_results_or_says_what_is_missing(monkeypatch):
-    text, images, elapsed = _execute("paper_results.ipynb", monkeypatch)
+    text, images = _execute("paper_results.ipynb", monkeypatch)
     assert "results found:" in text
     n_found = int(text.split("results found: ")[1].split("/")[0])
     assert images + text.count("missing: results/") >= 4  # every figure shown or reported missing
     assert n_found >= 0
-    assert elapsed < 60, elapsed

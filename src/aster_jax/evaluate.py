@@ -70,7 +70,7 @@ CRASH_CAUSES = ("quad_ground", "quad_wall", "payload_ground", "payload_wall", "n
 TABLE2_TRACKS = ("ribbon", "croissant", "multi_heading")
 LOOP_TRACKS = ("single_loop", "double_loops")
 
-PolicyFn = Callable[[jax.Array], jax.Array]  # observation (37,) -> action (4,) in [-1, 1]
+PolicyFn = Callable[[jax.Array], jax.Array]  # observation (37,) or (38,) -> action (4,) in [-1, 1]
 
 
 class EvalError(Exception):
@@ -376,8 +376,8 @@ def _metrics_of(i: int, track: tr.Track, stats: dict, dt: float) -> dict:
 
 def evaluate_tracks(policy_fn: PolicyFn, tracks: Sequence[tr.Track], env_config: Optional[EnvConfig] = None,
                     *, seed: int = 0, keys: Optional[jax.Array] = None, record: bool = False) -> EvalResult:
-    """Fly every track once with ``policy_fn`` (observation (37,) -> action (4,), e.g. a
-    ``train.Policy``) in ``env_config`` (default: ``eval_env_config()``; used as given).
+    """Fly every track once with ``policy_fn`` (observation (env_config.observation_size,) ->
+    action (4,), e.g. a ``rundir.Policy``) in ``env_config`` (default: ``eval_env_config()``; used as given).
 
     Tracks with the same number of waypoints fly together in one batch (one compiled
     program per waypoint count). Env ``i`` is reset with ``keys[i]`` (default
