@@ -417,7 +417,8 @@ def test_crash_terminates_without_truncation():
 
 
 def test_successive_resets_of_one_env_differ_with_hdss():
-    env = AsterEnv(with_(CFG, episode__length_s=0.02))  # 2 steps: reset every other step
+    # 2 steps: reset every other step; one round of 2 HDSS candidates (a shorter compile)
+    env = AsterEnv(dataclasses.replace(with_(CFG, episode__length_s=0.02), hdss=hdss.HDSSConfig(n_candidates=2)))
     step = jax.jit(env.step)
     s = jax.jit(env.reset)(jax.random.PRNGKey(5))
     starts, hdss_flags = [np.asarray(s.obs)], [bool(s.pipeline_state.is_hdss)]

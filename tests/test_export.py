@@ -47,11 +47,14 @@ def exported(tmp_path_factory, demo):
 @pytest.fixture(scope="module")
 def rollout(demo):
     """5,000 observations of AsterEnv rollouts (50 envs x 100 steps, the demo policy plus
-    noise, auto-resets from fresh HDSS/hover seeds) and the last step's state."""
+    noise, auto-resets from fresh HDSS/hover seeds; one round of two HDSS candidates, which
+    compiles in two thirds of the default's time) and the last step's state."""
+    from aster_jax.config import EnvConfig
     from aster_jax.env import AsterEnv
+    from aster_jax.hdss import HDSSConfig
 
     net, params, _ = demo
-    nets, env = make_networks(net), AsterEnv()
+    nets, env = make_networks(net), AsterEnv(EnvConfig(hdss=HDSSConfig(n_candidates=2)))
 
     def run(params, key):  # params as an argument: the compiled program is cached across runs
         key_reset, key_noise = jax.random.split(key)

@@ -299,17 +299,7 @@ class AsterEnv(brax_base.Env):
         reward = (terms["reward/target"] + terms["reward/safe"] + terms["reward/crash"] + terms["reward/smooth"]
                   + terms["reward/shaping"])
 
-        # Waypoint queue.
-        n1 = s.n_traversed + trav.astype(jnp.int32)
-        if self.track_mode:
-            n_wp = s.track.pos.shape[0]
-            i, j = jnp.minimum(n1, n_wp - 1), jnp.minimum(n1 + 1, n_wp - 1)
-            wp_pos = jnp.stack([s.track.pos[i], s.track.pos[j]])
-            wp_rot = jnp.stack([s.track.rot[i], s.track.rot[j]])
-            completed = trav & (n1 >= n_wp)
-        else:
-            wp_pos, wp_rot = self._resample(trav, (s.rng, s.n_traversed, s.wp_pos, s.wp_rot), (s.wp_pos, s.wp_rot))
-            completed = jnp.zeros((), bool)
+        wp_pos, wp_rot, n1, completed = self._advance(s, trav)
 
         # Episode end.
         t1 = s.t + 1
@@ -322,8 +312,8 @@ class AsterEnv(brax_base.Env):
         s_out, obs_out = self._auto_reset(done, (s.rng, s.track), (s1, obs1))
 
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        lo, hi = self._lo, self._hi
         metrics = {k: f32(v) for k, v in terms.items()}
+        metrics.update(self._crash_causes(sys1, crashed, finite))
         metrics.update({
             "traversals": f32(trav),
             "inverted_traversals": f32(trav & (s.wp_rot[0][2, 2] < 0.0)),
@@ -332,15 +322,7 @@ class AsterEnv(brax_base.Env):
             "payload_above_rotor_time": f32(z_lB > 0.0) * self.dt,
             "cable_slack_time": f32(~sys1.taut) * self.dt,
             "speed_per_step": jnp.sqrt(jnp.sum(sys1.v_q ** 2)),
-            "crash": f32(crashed),
-            "crash/quad_ground": f32(sys1.x_q[2] < lo[2]),
-            "crash/quad_wall": f32(jnp.any(sys1.x_q[:2] < lo[:2]) | jnp.any(sys1.x_q > hi)),
-            "crash/payload_ground": f32(sys1.x_l[2] < lo[2]),
-            "crash/payload_wall": f32(jnp.any(sys1.x_l[:2] < lo[:2]) | jnp.any(sys1.x_l > hi)),
-            "crash/nonfinite": f32(~finite),
-            "stalled": f32(stalled),
-            "terminated": f32(terminated),
-            "truncated": f32(truncated),
+            "stalled": f32(stalled), "terminated": f32(terminated), "truncated": f32(truncated),
             "track_completed": f32(completed),
             "completion_time": jnp.where(completed, f32(t1) * self.dt, 0.0),
         })
@@ -350,6 +332,32 @@ class AsterEnv(brax_base.Env):
                              metrics=metrics, info=info)
 
     # -- internals ------------------------------------------------------------
+    def _advance(self, s: AsterState, trav):
+        """The waypoint queue after a step: ``(wp_pos, wp_rot, n_traversed, completed)``; the
+        track's next waypoints (track mode) or a fresh sampled one after a traversal."""
+        n1 = s.n_traversed + trav.astype(jnp.int32)
+        if self.track_mode:
+            n_wp = s.track.pos.shape[0]
+            i, j = jnp.minimum(n1, n_wp - 1), jnp.minimum(n1 + 1, n_wp - 1)
+            wp_pos = jnp.stack([s.track.pos[i], s.track.pos[j]])
+            wp_rot = jnp.stack([s.track.rot[i], s.track.rot[j]])
+            return wp_pos, wp_rot, n1, trav & (n1 >= n_wp)
+        wp_pos, wp_rot = self._resample(trav, (s.rng, s.n_traversed, s.wp_pos, s.wp_rot), (s.wp_pos, s.wp_rot))
+        return wp_pos, wp_rot, n1, jnp.zeros((), bool)
+
+    def _crash_causes(self, sys1: SystemState, crashed, finite) -> dict:
+        """``crash`` and its five causes (float32 flags) after a step."""
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        lo, hi = self._lo, self._hi
+        return {
+            "crash": f32(crashed),
+            "crash/quad_ground": f32(sys1.x_q[2] < lo[2]),
+            "crash/quad_wall": f32(jnp.any(sys1.x_q[:2] < lo[:2]) | jnp.any(sys1.x_q > hi)),
+            "crash/payload_ground": f32(sys1.x_l[2] < lo[2]),
+            "crash/payload_wall": f32(jnp.any(sys1.x_l[:2] < lo[:2]) | jnp.any(sys1.x_l > hi)),
+            "crash/nonfinite": f32(~finite),
+        }
+
     def _stalled(self, s: AsterState, trav, crashed) -> jax.Array:
         """The training stall limit (``EpisodeConfig.waypoint_timeout_s``): no traversal for
         that long (never in evaluation mode)."""

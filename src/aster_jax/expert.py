@@ -253,89 +253,94 @@ def train_expert(policy: str | Path, out: str | Path, cfg: ExpertConfig = Expert
     ``expert.json`` (settings and the pass rates every ``eval_every`` iterations). Saved
     every ``eval_every`` iterations and on interruption (Ctrl-C or SIGTERM: ``expert.json``
     then ends with ``{"iteration": N, "interrupted": true}``). ``cfg.keep = "best"`` saves
-    the policy only when its report beats every earlier one (``held_out_share``; the start,
-    iteration 0, counts; ties keep the earlier), and ``expert.json`` names it as
+    the policy only when its report beats every earlier one (``_ExpertRun.held_out_share``;
+    the start, iteration 0, counts; ties keep the earlier), and ``expert.json`` names it as
     ``best_iteration``. Returns the report of the saved policy (the last one, or the best)."""
-    from aster_jax.networks import make_networks
-    from aster_jax.train import _Interrupts
+    return _ExpertRun(policy, Path(out), cfg, progress).go()
 
-    saved_policy = rundir.open_policy(policy)
-    loaded, env_cfg = saved_policy.policy, saved_policy.env_config
-    nets = make_networks(loaded.network)
-    nominal = env_cfg.dynamics_params()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if (saved_policy.run_dir / "config.json").is_file():
-        shutil.copyfile(saved_policy.run_dir / "config.json", out / "config.json")
-    opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
 
-    def loss_fn(theta, keys):
-        loss, passed, _ = _batch(nets, env_cfg, nominal, cfg, theta, keys, cfg.noise, cfg.horizon_steps)
-        return jnp.mean(loss), jnp.mean(passed)
+class _ExpertRun:
+    """One call of ``train_expert``: the compiled update and evaluation, the reports, saves."""
 
-    @jax.jit
-    def update(theta, opt_state, keys):
-        (loss, passed), g = jax.value_and_grad(loss_fn, has_aux=True)(theta, keys)
-        g = jax.tree_util.tree_map(jnp.nan_to_num, g)
-        updates, opt_state = opt.update(g, opt_state, theta)
-        return optax.apply_updates(theta, updates), opt_state, loss, passed
+    def __init__(self, policy, out: Path, cfg: ExpertConfig, progress: bool):
+        from aster_jax.networks import make_networks
+        from aster_jax.train import _Interrupts
 
-    eval_keys = jax.random.split(jax.random.PRNGKey(12345), cfg.eval_cases)
-    evaluate_jit = jax.jit(lambda th: _batch(nets, env_cfg, nominal, cfg, th, eval_keys, 0.0, cfg.eval_steps))
+        saved = rundir.open_policy(policy)
+        self.policy, self.out, self.cfg, self.progress = str(policy), out, cfg, progress
+        self.loaded, env_cfg = saved.policy, saved.env_config
+        nets, nominal = make_networks(self.loaded.network), env_cfg.dynamics_params()
+        out.mkdir(parents=True, exist_ok=True)
+        if (saved.run_dir / "config.json").is_file():
+            shutil.copyfile(saved.run_dir / "config.json", out / "config.json")
+        self.opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
 
-    def report(theta, it, seconds):
-        _, passed, hover = jax.device_get(evaluate_jit(theta))
+        def loss_fn(theta, keys):
+            loss, passed, _ = _batch(nets, env_cfg, nominal, cfg, theta, keys, cfg.noise, cfg.horizon_steps)
+            return jnp.mean(loss), jnp.mean(passed)
+
+        def update(theta, opt_state, keys):
+            (loss, passed), g = jax.value_and_grad(loss_fn, has_aux=True)(theta, keys)
+            g = jax.tree_util.tree_map(jnp.nan_to_num, g)
+            updates, opt_state = self.opt.update(g, opt_state, theta)
+            return optax.apply_updates(theta, updates), opt_state, loss, passed
+
+        eval_keys = jax.random.split(jax.random.PRNGKey(12345), cfg.eval_cases)
+        self.update = jax.jit(update)
+        self.evaluate = jax.jit(lambda th: _batch(nets, env_cfg, nominal, cfg, th, eval_keys, 0.0, cfg.eval_steps))
+        self.saved_report = None  # the report of the policy in out/policy
+        self.interrupts = _Interrupts()  # SIGTERM, SIGINT -> KeyboardInterrupt, held while saving, as in train
+
+    def report(self, theta, it: int, seconds: float) -> dict:
+        _, passed, hover = jax.device_get(self.evaluate(theta))
         r = {"iteration": it, "seconds": round(seconds, 1), **_shares(passed, hover)}
-        if progress:
-            print(f"expert: iteration {it}/{cfg.iterations}  passed: gate cases {r['pass_gate']:.1%}, "
+        if self.progress:
+            print(f"expert: iteration {it}/{self.cfg.iterations}  passed: gate cases {r['pass_gate']:.1%}, "
                   f"hover cases {r['pass_hover']:.1%}  ({seconds:.0f} s)", flush=True)
         return r
 
-    saved = {"report": None}  # the report of the policy in out/policy
+    def held_out_share(self, r: dict) -> float:
+        """The passed share of all held-out cases, gate and hover together."""
+        return (np.nan_to_num(r["pass_gate"]) * r["gate_cases"]
+                + np.nan_to_num(r["pass_hover"]) * r["hover_cases"]) / self.cfg.eval_cases
 
-    interrupts = _Interrupts()  # SIGTERM, SIGINT -> KeyboardInterrupt, held while saving, as in train
+    def save(self, theta, reports: list, raise_pending: bool = True) -> None:
+        with self.interrupts.held(raise_pending=raise_pending):
+            r, best = reports[-1], self.saved_report
+            if self.cfg.keep == "last" or (not r.get("interrupted") and (
+                    best is None or self.held_out_share(r) > self.held_out_share(best))):
+                rundir.save_policy(self.out / "policy", self.loaded.network, self.loaded.params.replace(policy=theta))
+                if not r.get("interrupted"):
+                    self.saved_report = r
+            meta = {"start_policy": self.policy, "config": dataclasses.asdict(self.cfg), "reports": reports}
+            if self.cfg.keep == "best":
+                meta["best_iteration"] = self.saved_report["iteration"]
+            (self.out / "expert.json").write_text(json.dumps(meta, indent=2))
 
-    def save(theta, reports):
-        with interrupts.held():
-            _save(theta, reports)
-
-    def _save(theta, reports):
-        r = reports[-1]
-        if cfg.keep == "last" or (not r.get("interrupted") and (
-                saved["report"] is None or held_out_share(r) > held_out_share(saved["report"]))):
-            rundir.save_policy(out / "policy", loaded.network, loaded.params.replace(policy=theta))
-            if not r.get("interrupted"):
-                saved["report"] = r
-        meta = {"start_policy": str(policy), "config": dataclasses.asdict(cfg), "reports": reports}
+    def go(self) -> dict:
+        cfg = self.cfg
+        self.interrupts.install()
+        theta = self.loaded.params.policy
+        opt_state = self.opt.init(theta)
+        key = jax.random.PRNGKey(cfg.seed)
+        t0 = time.perf_counter()
+        reports = [self.report(theta, 0, 0.0)]
         if cfg.keep == "best":
-            meta["best_iteration"] = saved["report"]["iteration"]
-        (out / "expert.json").write_text(json.dumps(meta, indent=2))
-
-    def held_out_share(r):  # passed share of all held-out cases, gate and hover together
-        return (np.nan_to_num(r["pass_gate"]) * r["gate_cases"] + np.nan_to_num(r["pass_hover"]) * r["hover_cases"]) / cfg.eval_cases
-
-    interrupts.install()
-    theta = loaded.params.policy
-    opt_state = opt.init(theta)
-    key = jax.random.PRNGKey(cfg.seed)
-    t0 = time.perf_counter()
-    reports = [report(theta, 0, 0.0)]
-    if cfg.keep == "best":
-        save(theta, reports)  # the start is the best so far
-    it = 0
-    try:
-        while it < cfg.iterations:
-            theta, opt_state, loss, _ = update(theta, opt_state, jax.random.split(jax.random.fold_in(key, it), cfg.batch))
-            it += 1
-            if it % cfg.eval_every == 0 or it == cfg.iterations:
-                reports.append(report(theta, it, time.perf_counter() - t0))
-                save(theta, reports)
-    except KeyboardInterrupt:
-        with interrupts.held(raise_pending=False):  # a second signal must not cut this save
-            save(theta, reports + [{"iteration": it, "interrupted": True}])
-        raise
-    finally:
-        interrupts.restore()
-    if not np.isfinite(float(loss)):
-        raise FloatingPointError("expert training diverged (non-finite loss)")
-    return saved["report"]
+            self.save(theta, reports)  # the start is the best so far
+        it, loss = 0, 0.0
+        try:
+            while it < cfg.iterations:
+                keys = jax.random.split(jax.random.fold_in(key, it), cfg.batch)
+                theta, opt_state, loss, _ = self.update(theta, opt_state, keys)
+                it += 1
+                if it % cfg.eval_every == 0 or it == cfg.iterations:
+                    reports.append(self.report(theta, it, time.perf_counter() - t0))
+                    self.save(theta, reports)
+        except KeyboardInterrupt:  # a second signal must not cut this save
+            self.save(theta, reports + [{"iteration": it, "interrupted": True}], raise_pending=False)
+            raise
+        finally:
+            self.interrupts.restore()
+        if not np.isfinite(float(loss)):
+            raise FloatingPointError("expert training diverged (non-finite loss)")
+        return self.saved_report

@@ -456,15 +456,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
     """Write the files listed in the module docstring; refuse (``ExportError``) when the
     torch or TorchScript outputs differ from the JAX policy's by more than 1e-5."""
     torch = _import_torch()
-    if onnx:
-        import importlib.util
-
-        if importlib.util.find_spec("onnx") is None:
-            raise MissingDependencyError("--onnx needs the 'onnx' package (pip install onnx); "
-                                         "the torch and TorchScript files do not")
-    if check_samples < 1:
-        raise ExportError(f"check_samples must be positive, got {check_samples}")
-    observation_scale(input_units)  # validates
+    _check_options(onnx, check_samples, input_units)
     source = load_checkpoint(policy_path)
     consts = task_constants(source.config.env if source.config is not None else None)
     net = source.policy.network
@@ -473,13 +465,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
         raise NotAPolicyError(f"{source.folder}: a policy for {net.observation_size} observations and "
                               f"{net.action_size} actions, not the ASTER flight policy ({n_obs} -> 4) "
                               f"of its run's env config")
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ExportError(f"--out {out_dir} is a file")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ExportError(f"--out {out_dir}: cannot create the folder ({e.strerror or e})") from None
+    out_dir = _out_folder(out_dir)
     scale = observation_scale(input_units, consts["obs"])
     module = torch_policy(net, source.policy.params, obs_scale=scale, t_max=consts["T_max"],
                           omega_max=consts["omega_max"])
@@ -494,19 +480,7 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
         scripted = torch.jit.script(module)
         scripted.save(str(out_dir / files["torchscript"]), _extra_files={"aster_policy.json": json.dumps(sidecar)})
 
-    # Parity on check observations, with the files as written (reloaded).
-    env_obs = sample_observations(check_samples, seed, consts["obs_height"])
-    inputs = (env_obs * scale).astype(np.float32)
-    jax_actions = np.asarray(source.policy(env_obs), np.float32)
-    with torch.no_grad():
-        x = torch.from_numpy(inputs)
-        errs = {"torch": _max_err(_load_state_dict(out_dir / files["state_dict"], sidecar["network"])(x),
-                                  jax_actions),
-                "torchscript": _max_err(_load_script(out_dir / files["torchscript"])(x), jax_actions)}
-    if onnx:
-        errs["onnx"] = _export_onnx(module, out_dir / files["onnx"], inputs, jax_actions)
-    inputs.astype("<f4").tofile(out_dir / files["check_observations"])
-    jax_actions.astype("<f4").tofile(out_dir / files["check_actions"])
+    errs = _parity(source, module, sidecar, out_dir, files, scale, check_samples, seed, consts["obs_height"])
     sidecar["parity"] = {"samples": check_samples, "tolerance": PARITY_TOLERANCE,
                          "max_abs_err": errs, "check_files": "float32 little-endian row-major, "
                          f"[{check_samples}, {n_obs}] module inputs and [{check_samples}, 4] JAX actions"}
@@ -518,6 +492,49 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
         raise ExportError(f"parity check failed: max |action - jax action| {bad} > {PARITY_TOLERANCE} "
                           f"(files left in {out_dir} for inspection)")
     return ExportResult(out_dir, {k: v for k, v in files.items() if v}, sidecar, errs)
+
+
+def _check_options(onnx: bool, check_samples: int, input_units: str) -> None:
+    if onnx:
+        import importlib.util
+
+        if importlib.util.find_spec("onnx") is None:
+            raise MissingDependencyError("--onnx needs the 'onnx' package (pip install onnx); "
+                                         "the torch and TorchScript files do not")
+    if check_samples < 1:
+        raise ExportError(f"check_samples must be positive, got {check_samples}")
+    observation_scale(input_units)  # validates
+
+
+def _out_folder(out_dir) -> Path:
+    """``out_dir`` created, or a one-line ``ExportError`` (a file there, no permission, ...)."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ExportError(f"--out {out_dir} is a file")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ExportError(f"--out {out_dir}: cannot create the folder ({e.strerror or e})") from None
+    return out_dir
+
+
+def _parity(source, module, sidecar, out_dir: Path, files: dict, scale, n: int, seed: int, obs_height: bool) -> dict:
+    """Max |action - JAX action| of the files as written (reloaded) on ``n`` check
+    observations, which are written with the JAX actions as the check files."""
+    torch = _import_torch()
+    env_obs = sample_observations(n, seed, obs_height)
+    inputs = (env_obs * scale).astype(np.float32)
+    jax_actions = np.asarray(source.policy(env_obs), np.float32)
+    with torch.no_grad():
+        x = torch.from_numpy(inputs)
+        errs = {"torch": _max_err(_load_state_dict(out_dir / files["state_dict"], sidecar["network"])(x),
+                                  jax_actions),
+                "torchscript": _max_err(_load_script(out_dir / files["torchscript"])(x), jax_actions)}
+    if files.get("onnx"):
+        errs["onnx"] = _export_onnx(module, out_dir / files["onnx"], inputs, jax_actions)
+    inputs.astype("<f4").tofile(out_dir / files["check_observations"])
+    jax_actions.astype("<f4").tofile(out_dir / files["check_actions"])
+    return errs
 
 
 def _export_onnx(module, path: Path, inputs: np.ndarray, jax_actions: np.ndarray) -> float:

@@ -50,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from aster_jax.sampler import SamplerConfig, is_inverted, sample_waypoints, waypoint_rot  # noqa: F401
+from aster_jax.sampler import SamplerConfig, sample_waypoints, waypoint_rot
 
 TRACK_DIR = Path(__file__).resolve().parent / "tracks"
 NAMED_TRACKS = ("ribbon", "croissant", "multi_heading", "single_loop", "double_loops")
@@ -192,16 +192,48 @@ def _vec3(where: str, field: str, value) -> np.ndarray:
     return np.asarray(value, float)
 
 
-def track_from_dict(data: Any, source: str = "<dict>") -> Track:
-    """Build and check a ``Track`` from a JSON-like dictionary (see the module docstring)."""
-    if not isinstance(data, dict):
-        raise TrackFileError(f"{source}: expected a JSON object at the top level, got {type(data).__name__}")
-    unknown = set(data) - _TOP_FIELDS
-    if unknown:
-        raise TrackFileError(f"{source}: unknown top-level field(s) {sorted(unknown)}; allowed: {sorted(_TOP_FIELDS)}")
-    wps = data.get("waypoints")
-    if not isinstance(wps, list) or not wps:
-        raise TrackFileError(f"{source}: field 'waypoints': expected a non-empty list of waypoints, got {wps!r}")
+def _waypoint(wp: Any, where: str, prev) -> tuple:
+    """``(pos (3,), rot (3, 3), label)`` of one waypoint object; ``prev``: the point before it
+    (the previous waypoint or the start; None), whose direction a waypoint without a yaw faces."""
+    if not isinstance(wp, dict):
+        raise TrackFileError(f"{where}: expected an object with field 'pos', got {wp!r}")
+    bad = set(wp) - _WP_FIELDS
+    if bad:
+        raise TrackFileError(f"{where}: unknown field(s) {sorted(bad)}; allowed: {sorted(_WP_FIELDS)}")
+    if "pos" not in wp:
+        raise TrackFileError(f"{where}: field 'pos': missing (required)")
+    p = _vec3(where, "pos", wp["pos"])
+    if "rot" in wp:
+        for f in ("inverted", "yaw_deg"):
+            if f in wp:
+                raise TrackFileError(f"{where}: field '{f}': give either 'rot' or 'inverted'/'yaw_deg', not both")
+        R = wp["rot"]
+        ok = isinstance(R, list) and len(R) == 3 and all(isinstance(r, list) and len(r) == 3 and all(_number(v) for v in r) for r in R)
+        if not ok:
+            raise TrackFileError(f"{where}: field 'rot': expected a 3x3 list of finite numbers (rows), got {R!r}")
+        R = np.asarray(R, float)
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
+            raise TrackFileError(f"{where}: field 'rot': not a rotation matrix (needs R^T R = I and det R = +1)")
+    else:
+        inv = wp.get("inverted", False)
+        if not isinstance(inv, bool):
+            raise TrackFileError(f"{where}: field 'inverted': expected true or false, got {inv!r}")
+        if "yaw_deg" in wp:
+            if not _number(wp["yaw_deg"]):
+                raise TrackFileError(f"{where}: field 'yaw_deg': expected a finite number, got {wp['yaw_deg']!r}")
+            yaw = math.radians(wp["yaw_deg"])
+        else:  # direction of travel from the previous point
+            d = p - prev if prev is not None else np.array([1.0, 0.0, 0.0])
+            yaw = math.atan2(d[1], d[0]) if np.hypot(d[0], d[1]) > 1e-6 else 0.0
+        R = np.asarray(waypoint_rot(jnp.float32(yaw), inv), float)
+    label = wp.get("label", "")
+    if not isinstance(label, str):
+        raise TrackFileError(f"{where}: field 'label': expected a string, got {label!r}")
+    return p, R, label
+
+
+def _start(data: dict, source: str) -> tuple:
+    """``(type, pos or None, yaw or None)`` of a track's start object."""
     start = data.get("start", {"type": "hover"})
     if not isinstance(start, dict):
         raise TrackFileError(f"{source}: start: expected an object, got {start!r}")
@@ -217,48 +249,28 @@ def track_from_dict(data: Any, source: str = "<dict>") -> Track:
     start_yaw = math.radians(start["yaw_deg"]) if "yaw_deg" in start else None
     if start_type == "hdss" and start_pos is not None:
         raise TrackFileError(f"{source}: start: field 'pos': not used with type 'hdss' (the seed places the vehicle)")
+    return start_type, start_pos, start_yaw
+
+
+def track_from_dict(data: Any, source: str = "<dict>") -> Track:
+    """Build and check a ``Track`` from a JSON-like dictionary (see the module docstring)."""
+    if not isinstance(data, dict):
+        raise TrackFileError(f"{source}: expected a JSON object at the top level, got {type(data).__name__}")
+    unknown = set(data) - _TOP_FIELDS
+    if unknown:
+        raise TrackFileError(f"{source}: unknown top-level field(s) {sorted(unknown)}; allowed: {sorted(_TOP_FIELDS)}")
+    wps = data.get("waypoints")
+    if not isinstance(wps, list) or not wps:
+        raise TrackFileError(f"{source}: field 'waypoints': expected a non-empty list of waypoints, got {wps!r}")
+    start_type, start_pos, start_yaw = _start(data, source)
     limit = data.get("time_limit_s", 15.0)
     if not _number(limit) or limit <= 0:
         raise TrackFileError(f"{source}: field 'time_limit_s': expected a positive number, got {limit!r}")
 
     pos, rot, labels = [], [], []
     for i, wp in enumerate(wps):
-        where = f"{source}: waypoint {i}"
-        if not isinstance(wp, dict):
-            raise TrackFileError(f"{where}: expected an object with field 'pos', got {wp!r}")
-        bad = set(wp) - _WP_FIELDS
-        if bad:
-            raise TrackFileError(f"{where}: unknown field(s) {sorted(bad)}; allowed: {sorted(_WP_FIELDS)}")
-        if "pos" not in wp:
-            raise TrackFileError(f"{where}: field 'pos': missing (required)")
-        p = _vec3(where, "pos", wp["pos"])
-        if "rot" in wp:
-            for f in ("inverted", "yaw_deg"):
-                if f in wp:
-                    raise TrackFileError(f"{where}: field '{f}': give either 'rot' or 'inverted'/'yaw_deg', not both")
-            R = wp["rot"]
-            ok = isinstance(R, list) and len(R) == 3 and all(isinstance(r, list) and len(r) == 3 and all(_number(v) for v in r) for r in R)
-            if not ok:
-                raise TrackFileError(f"{where}: field 'rot': expected a 3x3 list of finite numbers (rows), got {R!r}")
-            R = np.asarray(R, float)
-            if not np.allclose(R.T @ R, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
-                raise TrackFileError(f"{where}: field 'rot': not a rotation matrix (needs R^T R = I and det R = +1)")
-        else:
-            inv = wp.get("inverted", False)
-            if not isinstance(inv, bool):
-                raise TrackFileError(f"{where}: field 'inverted': expected true or false, got {inv!r}")
-            if "yaw_deg" in wp:
-                if not _number(wp["yaw_deg"]):
-                    raise TrackFileError(f"{where}: field 'yaw_deg': expected a finite number, got {wp['yaw_deg']!r}")
-                yaw = math.radians(wp["yaw_deg"])
-            else:  # direction of travel from the previous point
-                prev = pos[-1] if pos else (start_pos if start_pos is not None else None)
-                d = p - prev if prev is not None else np.array([1.0, 0.0, 0.0])
-                yaw = math.atan2(d[1], d[0]) if np.hypot(d[0], d[1]) > 1e-6 else 0.0
-            R = np.asarray(waypoint_rot(jnp.float32(yaw), inv), float)
-        label = wp.get("label", "")
-        if not isinstance(label, str):
-            raise TrackFileError(f"{where}: field 'label': expected a string, got {label!r}")
+        prev = pos[-1] if pos else start_pos
+        p, R, label = _waypoint(wp, f"{source}: waypoint {i}", prev)
         pos.append(p)
         rot.append(R)
         labels.append(label)
