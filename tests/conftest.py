@@ -21,3 +21,15 @@ import jax  # noqa: E402
 _CACHE = os.environ.get("ASTER_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", os.path.abspath(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+# The heaviest files first (seconds of CPU on the 2-core machine, cold compilation cache), so
+# that pytest-xdist's --dist loadfile does not leave one worker alone with a long file at the
+# end; the other files follow in their usual order.
+_HEAVY_FIRST = ("test_train.py", "test_env.py", "test_hdss.py", "test_export.py", "test_expert.py",
+                "test_evaluate.py", "test_ppo.py", "test_notebooks_eval.py", "test_shipped_policy.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order within a file kept

@@ -5,6 +5,7 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +16,6 @@ import numpy as np
 import pytest
 
 from aster_jax import cli
-from aster_jax import config as C
 from aster_jax import expert as X
 from aster_jax import rundir, so3
 from aster_jax import tracks as tr
@@ -25,17 +25,6 @@ from aster_jax.networks import NetworkConfig, make_networks
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = str(ROOT / "results" / "policy")  # the shipped policy: 38 observations (env.obs.height), heading frame
 ASTER_JAX = str(Path(sys.executable).with_name("aster-jax"))  # the console script of this venv
-
-
-@pytest.fixture(scope="module")
-def fresh(tmp_path_factory):
-    """A freshly initialised 37-observation policy (the paper's observation, world frame) in a
-    run directory with the default run config."""
-    run = tmp_path_factory.mktemp("fresh")
-    net = NetworkConfig()
-    rundir.save_policy(run / "policy", net, make_networks(net).init(jax.random.PRNGKey(0)))
-    rundir.write_config(run, C.TrainConfig())
-    return run
 
 
 def _fresh_networks():
@@ -85,21 +74,30 @@ def test_config_errors():
         X.ExpertConfig(batch=0)
 
 
-def test_train_expert_end_to_end(fresh, tmp_path):
-    """Two Adam steps from a 37-observation policy (freshly initialised): the expert folder
-    holds a policy that loads, the run's config.json and expert.json with a report per eval."""
-    cfg = X.ExpertConfig(iterations=2, batch=4, horizon_steps=30, eval_cases=8, eval_steps=40, after_steps=10,
-                         eval_every=1)
-    last = X.train_expert(fresh, tmp_path / "e", cfg, progress=False)
+# The sizes of the two expert runs below: the same compiled programs (the shipped run's
+# 38-value heading-frame observation), so the second run's compile is a cache hit.
+SMALL = dict(batch=4, horizon_steps=30, eval_cases=16, eval_steps=120, after_steps=10, eval_every=1,
+             learning_rate=1e-2, hover_share=0.5)
+
+
+def test_train_expert_end_to_end(tmp_path):
+    """Two Adam steps from a freshly initialised policy of the shipped run's observation (38
+    values, heading frame): the expert folder holds a policy that loads, the run's config.json
+    and expert.json with a report per eval."""
+    run = tmp_path / "fresh"
+    net = rundir.load_policy(SHIPPED).network
+    rundir.save_policy(run / "policy", net, make_networks(net).init(jax.random.PRNGKey(0)))
+    shutil.copyfile(Path(SHIPPED) / "config.json", run / "config.json")
+    last = X.train_expert(run, tmp_path / "e", X.ExpertConfig(iterations=2, **SMALL), progress=False)
     meta = json.loads((tmp_path / "e" / "expert.json").read_text())
     assert [r["iteration"] for r in meta["reports"]] == [0, 1, 2] and meta["config"]["batch"] == 4
-    assert (tmp_path / "e" / "config.json").read_text() == (fresh / "config.json").read_text()
+    assert (tmp_path / "e" / "config.json").read_text() == (run / "config.json").read_text()
     expert = rundir.load_policy(tmp_path / "e")
-    start = rundir.load_policy(fresh)
+    start = rundir.load_policy(run)
     assert expert.network == start.network
-    obs = np.random.default_rng(0).normal(size=(3, 37)).astype(np.float32)
+    obs = np.random.default_rng(0).normal(size=(3, 38)).astype(np.float32)
     delta = np.abs(np.asarray(expert(obs)) - np.asarray(start(obs))).max()
-    assert 0.0 < delta < 0.1  # two small steps away from the start
+    assert 0.0 < delta < 0.5  # two steps away from the start
     assert 0.0 <= last["pass_gate"] <= 1.0
 
 
@@ -108,8 +106,7 @@ def test_keep_best_saves_the_policy_of_the_best_report(tmp_path):
     share (ties: the earlier). Here three large Adam steps from the shipped policy (38
     observations) lose the start's passes (measured: 14 of the 16 held-out cases at iteration
     0, none after), so the best is the start itself, not what ``keep="last"`` saves."""
-    kw = dict(iterations=3, batch=4, horizon_steps=30, eval_cases=16, eval_steps=120, after_steps=10, eval_every=1,
-              learning_rate=1e-2, hover_share=0.5)
+    kw = dict(iterations=3, **SMALL)
     best = X.train_expert(SHIPPED, tmp_path / "b", X.ExpertConfig(keep="best", **kw), progress=False)
     last = X.train_expert(SHIPPED, tmp_path / "l", X.ExpertConfig(**kw), progress=False)
     meta = json.loads((tmp_path / "b" / "expert.json").read_text())

@@ -29,6 +29,9 @@ ARMS = {
     "baseline": ([], AsterEnv),
     "looptop50": ([], lambda cfg: plugins.LoopTopEnv(cfg, share=0.5)),
     "looptop100": ([], lambda cfg: plugins.LoopTopEnv(cfg, share=1.0)),
+    # hypothesis 5: a flip from upright puts the payload on the rotor side for most of the turn,
+    # at -r_exceed = -3 per step (some -90 over 0.3 s) against at most ~25 for the pass
+    "rexceed03": (["env.reward.r_exceed=0.3"], AsterEnv),
 }
 
 

@@ -1,0 +1,73 @@
+"""The screening table and curves of issue 35 from the runs' files (results/screening.md).
+
+    .venv/bin/python experiments/inverted/table.py runs/screen/*-s*      # prints table rows, writes the figure
+
+Per run: the last periodic evaluation (100 validation tracks, seed 2) and, where the run has
+``eval/`` (``aster-jax eval RUN --track random --seed 2 --num-tracks 1000 --no-figure --out RUN/eval``),
+the 1000-track figures: success, inverted gates passed from flight / reached, waypoints,
+mean completion time; and the wall time of the run.
+"""
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def rows(run: Path) -> list[dict]:
+    with open(run / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def evaluated(rs):
+    return [r for r in rs if r.get("eval/success") not in (None, "", "nan")]
+
+
+def summary(run: Path) -> str:
+    rs = rows(run)
+    ev = evaluated(rs)[-1]
+    wall = float(rs[-1]["wall_s"]) / 60
+    full = run / "eval" / "metrics.json"
+    if full.is_file():
+        s = json.loads(full.read_text())["random_summary"]
+        inv = s["inverted_from_flight"]
+        big = (f"{s['successes']}/{s['tracks']} | {inv['passed']}/{inv['reached']} | {s['mean_waypoints_passed']:.2f} | "
+               f"{s['mean_completion_time_s']:.2f}")
+    else:
+        big = "- | - | - | -"
+    return (f"| {run.name} | {int(rs[-1]['env_steps']):.2e} | {float(ev['eval/success']):.2f} | "
+            f"{float(ev['eval/inverted_from_flight_passed']):.0f}/{float(ev['eval/inverted_from_flight_reached']):.0f} | "
+            f"{float(ev['eval/waypoints']):.2f} | {big} | {wall:.0f} |")
+
+
+def figure(runs, path: Path) -> None:
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for run in runs:
+        ev = evaluated(rows(run))
+        x = [float(r["env_steps"]) for r in ev]
+        style = "-" if "baseline" in run.name else "--"
+        axes[0].plot(x, [float(r["eval/success"]) for r in ev], style, label=run.name)
+        axes[1].plot(x, [float(r["eval/waypoints"]) for r in ev], style, label=run.name)
+        axes[2].plot(x, [float(r["eval/inverted_from_flight_passed"]) for r in ev], style, label=run.name)
+    for ax, t in zip(axes, ("success (100 validation tracks)", "waypoints passed (of 10)",
+                            "inverted gates passed from flight")):
+        ax.set_title(t, fontsize=10)
+        ax.set_xlabel("env-steps")
+        ax.grid(alpha=0.3)
+    axes[2].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    runs = [Path(p) for p in sys.argv[1:] if (Path(p) / "metrics.csv").is_file()]
+    print("| run | env-steps | val. success | val. inverted from flight | val. waypoints | 1000 tracks: success | inverted from flight | waypoints | completion s | wall min |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for run in runs:
+        print(summary(run))
+    figure(runs, Path("results/screening_curves.png"))
