@@ -13,10 +13,12 @@ from aster_jax.rundir import Policy
 
 
 def test_validation_equals_an_evaluation_of_the_same_tracks():
+    # 8 tracks of seed 2: the validation program of the smoke CLI test (test_train), shared
+    # through the compilation cache
     net, params = demo_policy(seed=4, normalize_observations=False)
-    val = ev.Validation(net, EnvConfig(), count=6, seed=2)
+    val = ev.Validation(net, EnvConfig(), count=8, seed=2)
     got = val(params)
-    tracks = ev.random_tracks(6, 10, ev.protocol_config(EnvConfig()), seed=2)
+    tracks = ev.random_tracks(8, 10, ev.protocol_config(EnvConfig()), seed=2)
     assert [t.name for t in tracks] == [t.name for t in val.tracks]
     result = ev.evaluate_tracks(Policy(net, params), tracks, ev.eval_env_config(EnvConfig(), tracks=tracks), seed=2)
     s = ev.summarize(result.metrics)
@@ -32,4 +34,4 @@ def test_validation_equals_an_evaluation_of_the_same_tracks():
     out["bias"] = np.full_like(out["bias"], -5.0)  # thrust -1: free fall
     dive = dive.replace(policy={"params": {**dive.policy["params"], "out": out}})
     fall = val(dive)
-    assert fall["eval/crashes"] == 6 and fall["eval/success"] == 0.0 and fall["eval/waypoints"] == 0.0
+    assert fall["eval/crashes"] == 8 and fall["eval/success"] == 0.0 and fall["eval/waypoints"] == 0.0
