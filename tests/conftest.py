@@ -1,12 +1,14 @@
 """Shared test setup: JAX on the CPU with the persistent compilation cache, and XLA's
-backend optimisation level 1 instead of its default 3.
+backend optimisation level 0 instead of its default 3.
 
-The suite is dominated by compiling, not running, its programs. At level 1, LLVM spends less
-time on each kernel: on this project's 2-core machine the default env's reset + 200-step
-rollout (256 envs) compiled in ~40 s instead of ~55 s and ran as fast
-(benchmarks/RESULTS.md, "Test suite"). The level goes into XLA_FLAGS before JAX starts, so
-subprocesses (the CLI tests) and notebook kernels inherit it, and it is part of the
-persistent cache's key. A level already set in XLA_FLAGS is kept.
+The suite is dominated by compiling, not running, its programs. At level 0, LLVM spends least
+time on each kernel: on this project's 2-core machine the default env's 50-env, 100-step
+rollout compiles in 22 s (level 1: 28-31 s), and a million env-steps then run in 8.6 s
+instead of 2.1 s; the whole suite took 6 min 40 s instead of 8 min 0 s (benchmarks/RESULTS.md,
+"Test suite"). The level goes into XLA_FLAGS before JAX starts, so subprocesses (the CLI
+tests) and notebook kernels inherit it, and it is part of the persistent cache's key. A level
+already set in XLA_FLAGS is kept. (test_shipped_policy runs its evaluation at XLA's default
+level, as a user does: other levels round differently.)
 """
 
 import os
@@ -14,7 +16,7 @@ import os
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _flags = os.environ.get("XLA_FLAGS", "")
 if "xla_backend_optimization_level" not in _flags:
-    os.environ["XLA_FLAGS"] = (_flags + " --xla_backend_optimization_level=1").strip()
+    os.environ["XLA_FLAGS"] = (_flags + " --xla_backend_optimization_level=0").strip()
 
 import jax  # noqa: E402
 

@@ -3,20 +3,27 @@ Table II / Table IV numbers and its pre-refactor per-track metrics on the evalua
 (200 random tracks, seed 0, and the five named tracks: tests/data/shipped_policy_eval.csv);
 exported by `aster-jax export`, it gives the recorded files (tests/data/shipped_policy_export.json).
 
-Deterministic evaluation. The recorded numbers are bit-identical on the machine that wrote
-them; on another CPU (AVX-512 vs AVX2) float rounding may move a marginal random track, so
-the random tracks are compared with a small allowance (the named ones exactly).
+Deterministic evaluation, run as a user runs it: `aster-jax eval` in its own process at XLA's
+default optimisation level (the rest of the suite compiles at level 0, `conftest.py`, whose
+other rounding moves a track's completion time by a step). The recorded numbers are
+bit-identical on the machine that wrote them; on another CPU (AVX-512 vs AVX2) float rounding
+may move a marginal random track, so the random tracks are compared with a small allowance
+(the named ones exactly).
 """
 
 import csv
 import hashlib
 import json
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from aster_jax import cli, export, rundir
+from aster_jax import export, rundir
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "results" / "policy"
@@ -45,7 +52,11 @@ def flown(tmp_path_factory) -> dict:
     five named tracks, in ONE evaluation (the recorded command): metrics.csv by track name."""
     out = tmp_path_factory.mktemp("eval")
     tracks = [a for t in ("random",) + NAMED for a in ("--track", t)]
-    assert cli.main(["eval", str(POLICY), *tracks, "--seed", "0", "--out", str(out), "--no-figure"]) == 0
+    flags = re.sub(r"--xla_backend_optimization_level=\d+", "", os.environ.get("XLA_FLAGS", "")).strip()
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-m", "aster_jax.cli", "eval", str(POLICY), *tracks, "--seed", "0",
+                           "--out", str(out), "--no-figure"], env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     return _rows(out / "metrics.csv")
 
 
