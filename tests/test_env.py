@@ -590,3 +590,26 @@ def test_track_start_hovers_one_metre_behind_the_waypoint_facing_it():
         one, a = E.track_start(nominal, jnp.asarray(pos, jnp.float32), jnp.asarray(R, jnp.float32), lo, hi)
         np.testing.assert_allclose(one.x_q, want, atol=1e-5)
         np.testing.assert_allclose(so3.quat_to_rot(one.quat), np.eye(3), atol=1e-5)
+
+
+def test_plug_in_hooks_replace_the_traversal_test_and_the_sampler():
+    """An experiment's env overrides ``traversal_test`` and ``sample_next_waypoint``
+    (experiments/README.md, "Plug-ins"): ``step`` uses both, and the reward follows the
+    hook's ``theta_err``."""
+    fixed = jnp.array([1.0, 2.0, 1.5])
+
+    class Always(AsterEnv):
+        def traversal_test(self, x_prev, x_new, rot_B_new, wp_pos, wp_rot):
+            return jnp.asarray(True), jnp.float32(0.0), jnp.float32(0.0)
+
+        def sample_next_waypoint(self, key, prev_pos):
+            return fixed, smp.waypoint_rot(jnp.float32(0.0), jnp.asarray(False))
+
+    env = Always(HOVER_CFG)
+    s0 = env.reset(jax.random.PRNGKey(3))
+    s1 = jax.jit(env.step)(s0, jnp.zeros(4))
+    r = HOVER_CFG.reward
+    assert float(s1.metrics["traversals"]) == 1.0
+    assert float(s1.metrics["reward/target"]) == pytest.approx(r.lambda_1 + r.lambda_2 + r.C)  # d = 0, theta = 0
+    np.testing.assert_array_equal(np.asarray(s1.pipeline_state.wp_pos[0]), np.asarray(s0.pipeline_state.wp_pos[1]))
+    np.testing.assert_array_equal(np.asarray(s1.pipeline_state.wp_pos[1]), np.asarray(fixed))  # the hook's waypoint

@@ -7,7 +7,9 @@ import jax
 import jax.numpy as jnp
 
 from aster_jax import so3
-from aster_jax.env import AsterEnv
+import math
+
+from aster_jax.env import AsterEnv, plane_crossed
 from aster_jax.sampler import is_inverted
 
 
@@ -35,3 +37,17 @@ class LoopTopEnv(AsterEnv):
     def sample_next_waypoint(self, key, prev_pos):
         p, r = super().sample_next_waypoint(key, prev_pos)
         return p, self._turn(key, r)
+
+
+class ThrustAxisLoopTopEnv(LoopTopEnv):
+    """Hypothesis 1 in full: loop-top frames for a ``share`` of the inverted training gates
+    (``LoopTopEnv``) AND the attitude test and the reward's attitude term on the thrust axis
+    alone: ``theta_err`` = the angle between z_B and z_T (yaw free), so that a pitch flip
+    counts as well as a half-roll. Evaluation keeps the protocol's full-rotation test."""
+
+    def traversal_test(self, x_prev, x_new, rot_B_new, wp_pos, wp_rot):
+        dist = jnp.sqrt(jnp.sum((x_new - wp_pos) ** 2))
+        theta = jnp.arccos(jnp.clip(jnp.dot(rot_B_new[:, 2], wp_rot[:, 2]), -1.0, 1.0))
+        ok = plane_crossed(x_prev, x_new, wp_pos, wp_rot) & (dist < self.cfg.traversal.L) \
+            & (theta < math.radians(self.cfg.traversal.eps_theta))
+        return ok, dist, theta

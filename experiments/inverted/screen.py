@@ -32,6 +32,8 @@ ARMS = {
     # hypothesis 5: a flip from upright puts the payload on the rotor side for most of the turn,
     # at -r_exceed = -3 per step (some -90 over 0.3 s) against at most ~25 for the pass
     "rexceed03": (["env.reward.r_exceed=0.3"], AsterEnv),
+    # hypothesis 1 in full: loop-top frames for half the inverted gates and the thrust-axis test
+    "axislooptop50": ([], lambda cfg: plugins.ThrustAxisLoopTopEnv(cfg, share=0.5)),
 }
 
 

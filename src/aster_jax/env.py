@@ -280,7 +280,7 @@ class AsterEnv(brax_base.Env):
         sys1 = dyn.step(s.params, s.sys, a)
         R = so3.quat_to_rot(sys1.quat)
 
-        trav, dist, theta = traversal(cfg, s.sys.x_q, sys1.x_q, R, s.wp_pos[0], s.wp_rot[0])
+        trav, dist, theta = self.traversal_test(s.sys.x_q, sys1.x_q, R, s.wp_pos[0], s.wp_rot[0])
         z_lB = jnp.dot(R[:, 2], sys1.x_l - sys1.x_q)
         finite = _finite(sys1)
         crashed = outside_workspace(sys1.x_q, self._lo, self._hi) | outside_workspace(sys1.x_l, self._lo, self._hi) \
@@ -435,7 +435,12 @@ class AsterEnv(brax_base.Env):
         p, r = self.sample_next_waypoint(key, wp_pos[1])
         return jnp.stack([wp_pos[1], p]), jnp.stack([wp_rot[1], r])
 
-    # -- the training waypoints (an experiment's env may override these two) -------------
+    # -- hooks an experiment's env may override (experiments/README.md, "Plug-ins") --------
+    def traversal_test(self, x_prev, x_new, rot_B_new, wp_pos, wp_rot):
+        """``(traversed, distance, theta_err)`` of a step (``traversal``); ``theta_err`` also
+        enters ``reward_target``."""
+        return traversal(self.cfg, x_prev, x_new, rot_B_new, wp_pos, wp_rot)
+
     def sample_first_waypoint(self, key: jax.Array):
         """The first waypoint of a training queue: ``(pos (3,), rot (3, 3))``."""
         return smp.sample_first_waypoint(key, self.cfg.sampler)
