@@ -2,10 +2,10 @@
 backend optimisation level 0 instead of its default 3.
 
 The suite is dominated by compiling, not running, its programs. At level 0, LLVM spends least
-time on each kernel: on this project's 2-core machine the default env's 50-env, 100-step
-rollout compiles in 22 s (level 1: 28-31 s), and a million env-steps then run in 8.6 s
-instead of 2.1 s; the whole suite took 6 min 40 s instead of 8 min 0 s (benchmarks/RESULTS.md,
-"Test suite"). The level goes into XLA_FLAGS before JAX starts, so subprocesses (the CLI
+time on each kernel: the default env's 256-env, 200-step rollout with HDSS resets compiles in
+13.2 s instead of 19.3 s at level 1 and runs four times slower (0.44 s instead of 0.11 s;
+`benchmarks/compile_levels.py`); the whole suite took 6 min 20 s instead of 8 min 0 s in a
+fresh clone (benchmarks/RESULTS.md, "Test suite"). The level goes into XLA_FLAGS before JAX starts, so subprocesses (the CLI
 tests) and notebook kernels inherit it, and it is part of the persistent cache's key. A level
 already set in XLA_FLAGS is kept. (test_shipped_policy runs its evaluation at XLA's default
 level, as a user does: other levels round differently.)

@@ -15,7 +15,7 @@ Public API
                       with ``track`` (a ``tracks.Track``) it flies that track (evaluation)
 ``AsterEnv.reset_with_track(rng, track_arrays)``  evaluation mode with a per-env track
 ``AsterState``        the env's own state (``brax State.pipeline_state``)
-``observe(cfg, state)``, ``traversal``, ``reward_target``, ``reward_safe``, ``reward_crash``,
+``observe(cfg, state)``, ``observe_system``, ``traversal``, ``reward_target``, ``reward_safe``, ``reward_crash``,
 ``reward_smooth``, ``outside_workspace``   the pieces, for tests and the expert
 ``inverted_flight(cfg)``  the states where ``ppo.expert_coef`` applies (``AsterEnv.expert_mask``)
 ``wrap_for_brax_training(env, ...)``  ``wrap_env_fn`` for ``brax.training.agents.ppo.train``
@@ -138,17 +138,17 @@ def reward_smooth(cfg: EnvConfig, action, prev_action) -> jax.Array:
     return -cfg.reward.lambda_3 * jnp.sqrt(jnp.sum(d * d))
 
 
-def quantities(cfg: EnvConfig, s: AsterState) -> ob.Quantities:
-    """What ``observation.observe`` needs, from the env's state."""
-    sys = s.sys
-    return ob.Quantities(x_q=sys.x_q, v_q=sys.v_q, R_B=so3.quat_to_rot(sys.quat), x_l=sys.x_l, v_l=sys.v_l,
-                         wp_pos=s.wp_pos, wp_rot=s.wp_rot, a_prev=s.prev_action,
-                         z_floor=cfg.episode.workspace_lo[2])
+def observe_system(cfg: EnvConfig, sys: SystemState, wp_pos, wp_rot, a_prev) -> jax.Array:
+    """The policy's observation (``observation.layout(cfg.obs)``) of the system ``sys`` flying
+    toward ``wp_pos (2, 3)``, ``wp_rot (2, 3, 3)`` after the action ``a_prev``."""
+    q = ob.Quantities(x_q=sys.x_q, v_q=sys.v_q, R_B=so3.quat_to_rot(sys.quat), x_l=sys.x_l, v_l=sys.v_l,
+                      wp_pos=wp_pos, wp_rot=wp_rot, a_prev=a_prev, z_floor=cfg.episode.workspace_lo[2])
+    return ob.observe(cfg.obs, q)
 
 
 def observe(cfg: EnvConfig, s: AsterState) -> jax.Array:
-    """The policy's observation of the state ``s`` (``observation.layout(cfg.obs)``)."""
-    return ob.observe(cfg.obs, quantities(cfg, s))
+    """The policy's observation of the env state ``s``."""
+    return observe_system(cfg, s.sys, s.wp_pos, s.wp_rot, s.prev_action)
 
 
 def inverted_flight(cfg: EnvConfig):

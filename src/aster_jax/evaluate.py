@@ -494,15 +494,16 @@ class Validation:
 
         self.run = jax.jit(run)
 
+    KEYS = ("eval/success", "eval/waypoints", "eval/completion_time_s", "eval/crashes",
+            "eval/inverted_from_flight_passed", "eval/inverted_from_flight_reached", "eval/inverted_first_passed")
+
     def __call__(self, params) -> dict:
-        """``eval/*`` figures of the weights ``params`` (host arrays or device arrays)."""
+        """``KEYS``: the figures of the weights ``params`` (host arrays or device arrays)."""
         stats = jax.tree_util.tree_map(np.asarray, jax.device_get(self.run(jax.device_get(params))))
         stats = {f.name: getattr(stats, f.name) for f in dataclasses.fields(stats)}
         metrics = [_metrics_of(i, t, stats, self.env_config.dt) for i, t in enumerate(self.tracks)]
         s = summarize(metrics)
         inv = s["inverted_from_flight"]
-        return {"eval/success": s["success_rate"], "eval/waypoints": s["mean_waypoints_passed"],
-                "eval/completion_time_s": s["mean_completion_time_s"], "eval/crashes": float(s["crashes"]),
-                "eval/inverted_from_flight_passed": float(inv["passed"]),
-                "eval/inverted_from_flight_reached": float(inv["reached"]),
-                "eval/inverted_first_passed": float(s["inverted_first"]["passed"])}
+        values = (s["success_rate"], s["mean_waypoints_passed"], s["mean_completion_time_s"], s["crashes"],
+                  inv["passed"], inv["reached"], s["inverted_first"]["passed"])
+        return {k: float(v) for k, v in zip(self.KEYS, values)}

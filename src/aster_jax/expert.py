@@ -59,7 +59,6 @@ from flax import struct
 
 from aster_jax import dynamics as dyn
 from aster_jax import env as E
-from aster_jax import observation as ob
 from aster_jax import rundir, so3
 from aster_jax import sampler as smp
 from aster_jax.config import EnvConfig
@@ -165,12 +164,6 @@ def gate_cost(x_q, v_q, R, gate_pos, gate_rot, w_vz: float) -> jax.Array:
             + jax.nn.relu(1.0 - v_q @ gate_rot[:, 0]) ** 2 + w_vz * jax.nn.relu(-v_q[2]) ** 2)
 
 
-def _observe(env_cfg: EnvConfig, sys, wp_pos, wp_rot, a_prev) -> jax.Array:
-    q = ob.Quantities(x_q=sys.x_q, v_q=sys.v_q, R_B=so3.quat_to_rot(sys.quat), x_l=sys.x_l, v_l=sys.v_l,
-                        wp_pos=wp_pos, wp_rot=wp_rot, a_prev=a_prev, z_floor=env_cfg.episode.workspace_lo[2])
-    return ob.observe(env_cfg.obs, q)
-
-
 def case_loss(nets, env_cfg: EnvConfig, theta, case: Case, key: jax.Array, noise: float, n_steps: int,
               cfg: ExpertConfig) -> tuple[jax.Array, jax.Array]:
     """Fly ``case`` for ``n_steps`` with the policy weights ``theta`` (flax params of
@@ -185,7 +178,7 @@ def case_loss(nets, env_cfg: EnvConfig, theta, case: Case, key: jax.Array, noise
         s, a_prev, passed = carry
         wp_pos = jnp.where(passed, after[0], before[0])
         wp_rot = jnp.where(passed, after[1], before[1])
-        obs = _observe(env_cfg, s, wp_pos, wp_rot, a_prev)
+        obs = E.observe_system(env_cfg, s, wp_pos, wp_rot, a_prev)
         mean = nets.policy_module.apply(theta, obs)[: a_prev.shape[0]]
         a = jnp.tanh(mean + noise * jax.random.normal(k, mean.shape))
         s1 = dyn.step(case.params, s, a)

@@ -79,7 +79,10 @@ class ObservationConfig:
     def prefixes(self) -> tuple:
         """The sizes at which this observation's blocks beyond the paper's end (37, then 38
         with the height): a policy for one of them sees the first values of this one as its own."""
-        return (37, 38) if self.height else (37,)
+        sizes = [sum(b.size for b in PAPER_BLOCKS)]
+        for b in layout(self)[len(PAPER_BLOCKS):]:
+            sizes.append(sizes[-1] + b.size)
+        return tuple(sizes)
 
 
 class Quantities(NamedTuple):

@@ -250,7 +250,7 @@ class _Run:
         if self.validation is None:
             return
         for r in rows:
-            r.update({k: float("nan") for k in _EVAL_KEYS})
+            r.update({k: float("nan") for k in self.validation.KEYS})
         it, every = int(state.iteration), self.config.validation.every
         if it // every > it0 // every or it >= self.total:
             t = time.perf_counter()
@@ -306,10 +306,6 @@ def _with_initial_policy(state: ppo.TrainState, params: PolicyParams) -> ppo.Tra
     params = jax.tree_util.tree_map(lambda new, old: jax.device_put(jnp.asarray(new, old.dtype), old.sharding),
                                     params, state.params)
     return state.replace(params=params)
-
-
-_EVAL_KEYS = ("eval/success", "eval/waypoints", "eval/completion_time_s", "eval/crashes",
-              "eval/inverted_from_flight_passed", "eval/inverted_from_flight_reached", "eval/inverted_first_passed")
 
 
 def _validation(config: C.TrainConfig, env: Env):
