@@ -9,7 +9,7 @@ import jax.numpy as jnp
 from aster_jax import so3
 import math
 
-from aster_jax.env import AsterEnv, plane_crossed
+from aster_jax.env import AsterEnv, observe, plane_crossed
 from aster_jax.sampler import is_inverted
 
 
@@ -51,3 +51,52 @@ class ThrustAxisLoopTopEnv(LoopTopEnv):
         ok = plane_crossed(x_prev, x_new, wp_pos, wp_rot) & (dist < self.cfg.traversal.L) \
             & (theta < math.radians(self.cfg.traversal.eps_theta))
         return ok, dist, theta
+
+
+def _tree_where(c, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
+
+
+class RetryEnv(AsterEnv):
+    """Hypotheses 3 and 6 together: seed the upright-to-inverted transition from the
+    policy's OWN states. When an environment passes an upright gate whose successor is
+    inverted (the start of a transition, as flight reaches it), its state is kept; when
+    that episode then ends without passing the inverted gate, the next episode restarts
+    from the kept state with probability ``p_retry`` (each kept state at most
+    ``max_uses`` times; time, stall clock and key chain are fresh). The practice on the
+    failing part of the task rises from the ~0.2 transitions per episode that flight
+    reaches by itself, and the starts move with the policy (a reverse curriculum whose
+    starts lie on the policy's own states)."""
+
+    def __init__(self, config=None, track=None, p_retry: float = 0.5, max_uses: int = 4):
+        super().__init__(config, track)
+        self.p_retry, self.max_uses = float(p_retry), int(max_uses)
+
+    def reset(self, rng):
+        state = super().reset(rng)
+        info = dict(state.info)
+        info.update(kept=state.pipeline_state, kept_open=jnp.zeros((), bool),
+                    kept_uses=jnp.zeros((), jnp.int32), retried=jnp.zeros((), jnp.float32))
+        return state.replace(info=info)
+
+    def step(self, state, action):
+        s0 = state.pipeline_state
+        out = super().step(state, action)
+        info = dict(out.info)
+        passed = out.metrics["traversals"] > 0
+        done = out.done > 0
+        start = passed & (s0.wp_rot[0][2, 2] > 0.0) & (s0.wp_rot[1][2, 2] < 0.0) & ~done
+        kept = _tree_where(start, out.pipeline_state, state.info["kept"])
+        uses = jnp.where(start, 0, state.info["kept_uses"])
+        # the attempt is open from its start until the inverted gate is passed
+        open_ = jnp.where(start, True, state.info["kept_open"] & ~(passed & (s0.wp_rot[0][2, 2] < 0.0)))
+        fresh = out.pipeline_state
+        draw = jax.random.uniform(jax.random.fold_in(fresh.rng, 0x7E7))
+        retry = done & open_ & (uses < self.max_uses) & (draw < self.p_retry)
+        restored = kept.replace(t=jnp.zeros_like(kept.t), t_wp=jnp.zeros_like(kept.t_wp), rng=fresh.rng,
+                                t_limit=fresh.t_limit, is_hdss=jnp.zeros((), bool))
+        ps = _tree_where(retry, restored, fresh)
+        obs = jnp.where(retry, observe(self.cfg, restored), out.obs)
+        info.update(kept=kept, kept_open=open_ & ~(done & ~retry), kept_uses=uses + retry.astype(jnp.int32),
+                    retried=retry.astype(jnp.float32))
+        return out.replace(pipeline_state=ps, obs=obs, info=info)

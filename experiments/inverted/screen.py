@@ -34,6 +34,10 @@ ARMS = {
     "rexceed03": (["env.reward.r_exceed=0.3"], AsterEnv),
     # hypothesis 1 in full: loop-top frames for half the inverted gates and the thrust-axis test
     "axislooptop50": ([], lambda cfg: plugins.ThrustAxisLoopTopEnv(cfg, share=0.5)),
+    # hypotheses 3 and 6: failed upright-to-inverted transitions restart from their start,
+    # the policy's own state after the upright gate (plugins.RetryEnv)
+    "retry50": ([], lambda cfg: plugins.RetryEnv(cfg, p_retry=0.5)),
+    "retry90": ([], lambda cfg: plugins.RetryEnv(cfg, p_retry=0.9, max_uses=8)),
 }
 
 
