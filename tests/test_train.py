@@ -448,19 +448,23 @@ def test_corrupt_checkpoint_and_bad_override_give_one_line_errors(tmp_path, cli_
     assert code == 2 and "cannot change ppo.num_envs" in err and len(err.strip().splitlines()) == 1
     code, _, err = cli_point_mass("--preset", "smoke", "--out", str(tmp_path / "run"))
     assert code == 2 and "already holds a run" in err and len(err.strip().splitlines()) == 1
-    # corrupt the latest checkpoint's arrays
-    latest = tmp_path / "run" / "checkpoints" / "4" / "state"
-    for f in latest.rglob("*"):
-        if f.is_file() and f.name not in ("_METADATA", "commit_success.txt"):
-            f.write_bytes(b"garbage")
-    code, _, err = cli_point_mass("--resume", str(tmp_path / "run"), "--no-progress")
-    assert code == 2 and "Traceback" not in err, err[-2000:]
+    def damage(step):  # garble a checkpoint's arrays
+        for f in (tmp_path / "run" / "checkpoints" / str(step) / "state").rglob("*"):
+            if f.is_file() and f.name not in ("_METADATA", "commit_success.txt"):
+                f.write_bytes(b"garbage")
+
+    # a damaged latest checkpoint: the run goes on from the newest intact one, saying so
+    damage(4)
+    code, _, err = cli_point_mass("--resume", str(tmp_path / "run"), "--no-progress", "--max-calls", "1")
+    assert code == 0 and "Traceback" not in err, err[-2000:]
     lines = err.strip().splitlines()
-    assert len(lines) == 1
-    assert lines[0].startswith("error: checkpoint") and "corrupt or does not match" in lines[0]
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("warning: checkpoint") and "corrupt or does not match" in lines[0]
     assert "state/" in lines[0] and "damaged" in lines[0]  # caught by the digest, before orbax reads garbage
-    assert (tmp_path / "run" / "config.json").read_text() == config_before  # nothing lost
-    assert len(_rows(tmp_path / "run")) == 4
+    assert "resuming from the newest intact checkpoint, 2" in lines[0] and "damaged_checkpoints/4" in lines[0]
+    assert (tmp_path / "run" / "damaged_checkpoints" / "4" / "state").is_dir()  # kept for inspection
+    assert [int(r["iteration"]) for r in _rows(tmp_path / "run")] == [1, 2, 3, 4]  # 3 and 4 redone from 2
+    assert rundir.checkpoint_steps(tmp_path / "run" / "checkpoints") == [2, 4]
     with pytest.raises(rundir.NotAPolicyError, match="nowhere: no such policy"):
         rundir.load_policy(tmp_path / "nowhere")
     # one flipped byte in a parameter blob, which orbax itself may read without complaint
@@ -473,6 +477,53 @@ def test_corrupt_checkpoint_and_bad_override_give_one_line_errors(tmp_path, cli_
     with pytest.raises(rundir.IncompatibleError, match=f"{blob.relative_to(step2)} differs from its SHA-256") as e:
         rundir.load_policy(step2)
     assert "\n" not in str(e.value)
+    # every checkpoint damaged: one line, nothing lost
+    damage(2), damage(4)
+    code, _, err = cli_point_mass("--resume", str(tmp_path / "run"), "--no-progress")
+    assert code == 2 and "Traceback" not in err, err[-2000:]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: no checkpoint of"), lines
+    assert (tmp_path / "run" / "config.json").read_text() == config_before
+    assert len(_rows(tmp_path / "run")) == 4
+
+
+def test_resuming_a_finished_run_says_so_and_compiles_nothing(finished_run, cli_point_mass):
+    before = sorted(p.name for p in (finished_run / "checkpoints").iterdir())
+    code, out, err = cli_point_mass("--resume", str(finished_run))
+    assert code == 0, err
+    assert f"{finished_run} is finished: 16 iterations" in err and "ppo.total_env_steps" in err
+    assert "compiling" not in err and "nan" not in out
+    assert "nothing to train" in out and "iterations: 16" in out
+    assert sorted(p.name for p in (finished_run / "checkpoints").iterdir()) == before
+
+
+def test_output_paths_that_cannot_be_written_fail_at_once_in_one_line(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    cases = [(["export", "results/policy", "--out", str(blocker)], f"--out {blocker}: is a file, not a folder"),
+             (["export", "results/policy", "--out", str(blocker / "sub")], f"{blocker} is a file, not a folder"),
+             (["eval", "results/policy", "--out", str(blocker / "ev")], f"{blocker} is a file, not a folder"),
+             (["train", "--preset", "smoke", "--out", str(blocker / "r")], f"{blocker} is a file, not a folder"),
+             (["train", "--recipe", "lineage", "--out", str(blocker)], "is a file, not a folder"),
+             (["expert", "results/policy", "--out", str(blocker / "e")], f"{blocker} is a file, not a folder"),
+             (["simulate", "--out", str(tmp_path)], "is a folder, not a file")]
+    for argv, want in cases:
+        capsys.readouterr()
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error: ") and want in err and "\n" not in err, (argv, err)
+
+
+def test_help_and_the_parser_do_not_import_the_numerical_stack():
+    code = ("import sys; from aster_jax import cli; cli.build_parser().format_help(); "
+            "print(sorted(m for m in ('jax', 'brax', 'torch', 'mujoco') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_progress_figures_keep_their_digits_on_small_runs():
+    assert [T._steps_text(n) for n in (0, 1536, 98_304, 1_234_567)] == ["0", "1,536", "98.3k", "1.23M"]
+    assert [T._seconds_text(t) for t in (0.04, 12.4, 3600)] == ["0.0s", "12s", "60min"]
 
 
 def test_smoke_preset_end_to_end_through_the_cli(tmp_path):

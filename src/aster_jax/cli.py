@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from pathlib import Path
 
@@ -19,6 +20,30 @@ from pathlib import Path
 def _error(message) -> int:
     print(f"error: {message}", file=sys.stderr)
     return 2
+
+
+class OutputPathError(ValueError):
+    """An output path that cannot be written (checked before any work is done)."""
+
+
+def _check_output(path, what: str, folder: bool = True) -> None:
+    """Fail fast, in one line, where ``path`` (a folder to create or fill, or a file) cannot be
+    written: a file in the way, a file among its parents, or no write permission."""
+    p = Path(path).expanduser().absolute()
+    if p.exists():
+        if folder and not p.is_dir():
+            raise OutputPathError(f"{what} {path}: is a file, not a folder")
+        if not folder and p.is_dir():
+            raise OutputPathError(f"{what} {path}: is a folder, not a file")
+        target = p if folder else p.parent
+    else:
+        target = p.parent
+        while not target.exists():
+            target = target.parent
+        if not target.is_dir():
+            raise OutputPathError(f"{what} {path}: {target} is a file, not a folder")
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{what} {path}: no permission to write in {target}")
 
 
 # ----------------------------------------------------------------------------- simulate
@@ -35,6 +60,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
     if not 0 < args.seconds <= 600:
         return _error(f"--seconds must be in (0, 600], got {args.seconds}")
+    _check_output(args.out, "--out", folder=False)
     summary = scripted.run_and_plot(args.manoeuvre, args.seconds, args.out)
     for k, v in summary.items():
         print(f"{k}: {v}")
@@ -74,16 +100,21 @@ def _run_train(args: argparse.Namespace) -> int:
         if args.print_config:
             print(C.dumps(C.apply_overrides(C.preset(args.preset), args.overrides)))
             return 0
+        if args.out and not args.resume:
+            _check_output(args.out, "--out")
         config = None if args.resume else C.preset(args.preset)
         result = train.train(config, args.out, resume=args.resume, overrides=args.overrides,
                              progress=not args.no_progress, max_calls=args.max_calls, cache_dir=args.cache_dir)
     except (train.TrainError, C.ConfigError) as e:
         return _error(e)
-    sps = result.steps_this_run / result.train_s if result.train_s > 0 else float("nan")
     print(f"run: {result.run_dir}")
     print(f"iterations: {result.iterations}  env_steps: {result.env_steps}")
-    print(f"compile_s: {result.compile_s:.1f}  train_s: {result.train_s:.1f}  env_steps_per_s: {sps:,.0f}"
-          + (f"  eval_s: {result.eval_s:.1f}" if result.eval_s else ""))
+    if result.steps_this_run > 0:
+        print(f"compile_s: {result.compile_s:.1f}  train_s: {result.train_s:.1f}  "
+              f"env_steps_per_s: {result.steps_this_run / result.train_s:,.0f}"
+              + (f"  eval_s: {result.eval_s:.1f}" if result.eval_s else ""))
+    elif not result.interrupted:
+        print("nothing to train: the run had already reached ppo.total_env_steps")
     for k in ("episode/return", "episode/length", "episode/traversals", "episode/success", "eval/success",
               "eval/inverted_from_flight_passed", "eval/inverted_from_flight_reached"):
         if k in result.last_metrics and result.last_metrics[k] == result.last_metrics[k]:  # not NaN
@@ -101,6 +132,7 @@ def _run_recipe(args: argparse.Namespace) -> int:
         return _error("--recipe needs --out DIR (one folder per stage goes there)")
     if args.resume:
         return _error("--recipe resumes by itself: run the same command again")
+    _check_output(args.out, "--out")
     try:
         r = recipe.load_recipe(args.recipe)
         ran = recipe.run_recipe(r, args.out, extra=args.overrides, until=args.until, progress=not args.no_progress)
@@ -116,7 +148,7 @@ def _run_recipe(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- expert
 def _add_expert(p: argparse.ArgumentParser) -> None:
-    from aster_jax.expert import ExpertConfig
+    from aster_jax.expert_config import ExpertConfig
 
     p.add_argument("policy", help="the starting policy: a run directory, its policy/ folder or a checkpoint")
     p.add_argument("--out", required=True, help="folder of the expert (policy/, config.json, expert.json)")
@@ -133,6 +165,7 @@ def _run_expert(args: argparse.Namespace) -> int:
         cfg = expert.ExpertConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(expert.ExpertConfig)})
     except ValueError as e:
         return _error(e)
+    _check_output(args.out, "--out")
     train.enable_compilation_cache()
     try:
         last = expert.train_expert(args.policy, args.out, cfg, progress=not args.no_progress)
@@ -148,7 +181,7 @@ def _run_expert(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- eval
 def _add_eval(p: argparse.ArgumentParser) -> None:
-    from aster_jax.tracks import NAMED_TRACKS
+    from aster_jax.catalog import NAMED_TRACKS
 
     p.add_argument("policy", metavar="POLICY", help="run directory, its policy/ folder, or a checkpoint folder")
     p.add_argument("--track", action="append", default=None, metavar="NAME|FILE|random",
@@ -178,6 +211,8 @@ def _add_eval(p: argparse.ArgumentParser) -> None:
 def _run_eval(args: argparse.Namespace) -> int:
     from aster_jax import evaluate, report as ev
 
+    if args.out:
+        _check_output(args.out, "--out")
     try:
         rep = ev.evaluate_policy(args.policy, args.track or ["ribbon"], num_tracks=args.num_tracks,
                                  num_waypoints=args.num_waypoints, seed=args.seed, run_sampler=args.run_sampler,
@@ -226,6 +261,9 @@ def _add_export(p: argparse.ArgumentParser) -> None:
 
 
 def _run_export(args: argparse.Namespace) -> int:
+    _check_output(args.out, "--out")
+    if args.write_demo_policy:
+        _check_output(args.policy, "POLICY")
     from aster_jax import export
 
     try:
@@ -268,6 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # XLA's C++ warnings (e.g. "Assume version compatibility" on every persistent-cache hit)
+    # are noise to a user; its errors still show. Set TF_CPP_MIN_LOG_LEVEL=0 to see them all.
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -276,6 +317,11 @@ def main(argv: list[str] | None = None) -> int:
     _, _, run = _SUBCOMMANDS[args.command]
     try:
         return run(args)
+    except OutputPathError as e:
+        return _error(e)
+    except OSError as e:  # an output that became unwritable while the command ran
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        return _error(f"{where}{e.strerror or type(e).__name__}")
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

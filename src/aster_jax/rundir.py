@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import json
 import shutil
+import time
 from pathlib import Path
 from typing import Any, Optional
 
@@ -282,6 +283,22 @@ class Checkpoints:
 
     def latest(self) -> Optional[int]:
         return self.manager.latest_step()
+
+    def steps(self) -> list[int]:
+        return sorted(self.manager.all_steps())
+
+    def set_aside(self, steps, where: Path) -> list[Path]:
+        """Move checkpoints ``steps`` out of the run's checkpoints (to ``where/N``); the paths."""
+        moved = []
+        for step in steps:
+            dst = Path(where) / str(step)
+            if dst.exists():
+                dst = Path(where) / f"{step}-{time.strftime('%Y%m%d-%H%M%S')}"
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(str(self.dir / str(step)), str(dst))
+            moved.append(dst)
+        self.manager.reload()
+        return moved
 
     def restore(self, step: int, abstract: Any):
         """The TrainState of checkpoint ``step`` (``RunError`` when damaged or of another config)."""

@@ -53,7 +53,7 @@ from flax import struct
 from aster_jax.sampler import SamplerConfig, sample_waypoints, waypoint_rot
 
 TRACK_DIR = Path(__file__).resolve().parent / "tracks"
-NAMED_TRACKS = ("ribbon", "croissant", "multi_heading", "single_loop", "double_loops")
+from aster_jax.catalog import NAMED_TRACKS  # noqa: E402 (the names, in a module the CLI imports cheaply)
 
 # The workspace of the paper (Table I; config.EpisodeConfig's defaults).
 DEFAULT_WORKSPACE_LO = (-8.0, -8.0, 0.1)

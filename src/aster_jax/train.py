@@ -163,12 +163,15 @@ class _Run:
         shapes = jax.eval_shape(self.trainer.init, key)
         self.abstract = jax.tree_util.tree_map(lambda x, sh: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sh),
                                                shapes, self.trainer.state_shardings(shapes))
-        step = self.store.latest() if resume is not None else None
-        try:
-            state = self.store.restore(step, self.abstract) if step is not None else None
-        except rundir.RunError as e:
-            raise TrainError(str(e)) from None
-        state = self._compile_and_init(key, state, initial)
+        latest = self.store.latest() if resume is not None else None
+        if latest is not None and latest >= self.total and (self.run_dir / "policy").is_dir():
+            return self._finished(latest)
+        state = self._restore() if latest is not None else None
+        self._say(f"run: {self.run_dir}")
+        self._say(_summary(self.config, self.trainer.config, state is not None and int(state.iteration)))
+        with _Ticker(self._say if self.progress and self.primary else None):
+            state = self._compile_and_init(key, state, initial)
+        self._say(f"compiled in {self.compile_s:.0f} s (persistent cache: {jax.config.jax_compilation_cache_dir})")
         start_it = int(state.iteration)
         if self.primary:  # written only once the checkpoint (if any) has been read
             rundir.write_config(self.run_dir, self.config)
@@ -183,6 +186,38 @@ class _Run:
         return RunResult(run_dir=self.run_dir, iterations=it, env_steps=it * self.spi, compile_s=self.compile_s,
                          train_s=train_s, steps_this_run=(it - start_it) * self.spi, interrupted=interrupted,
                          last_metrics=last, eval_s=self.eval_s)
+
+    def _say(self, line: str) -> None:
+        """A start-up line on stderr (with the progress line; not with ``progress=False``)."""
+        if self.progress and self.primary:
+            print(line, file=sys.stderr, flush=True)
+
+    def _finished(self, latest: int) -> RunResult:
+        """``--resume`` of a run that has already trained its budget: nothing to compile."""
+        self._say(f"{self.run_dir} is finished: {latest} iterations, {latest * self.spi:,} env-steps (its policy is "
+                  f"in {self.run_dir / 'policy'}); to train longer, add --set ppo.total_env_steps=N with a larger N")
+        return RunResult(run_dir=self.run_dir, iterations=latest, env_steps=latest * self.spi, compile_s=0.0,
+                         train_s=0.0, steps_this_run=0, interrupted=False, last_metrics={})
+
+    def _restore(self):
+        """The newest intact checkpoint's TrainState. A damaged newer one is moved to
+        ``RUN/damaged_checkpoints/N`` (kept for inspection) and the next older one is used,
+        with a warning; ``TrainError`` when none can be read."""
+        errors = []
+        for step in sorted(self.store.steps(), reverse=True):
+            try:
+                state = self.store.restore(step, self.abstract)
+            except rundir.RunError as e:
+                errors.append(str(e))
+                continue
+            if errors:
+                moved = self.store.set_aside([s for s in self.store.steps() if s > step],
+                                             self.run_dir / "damaged_checkpoints")
+                print(f"warning: {errors[0]}; resuming from the newest intact checkpoint, {step} "
+                      f"(moved aside: {', '.join(str(m) for m in moved)})", file=sys.stderr)
+            return state
+        raise TrainError(errors[0] if len(errors) == 1 else
+                         f"no checkpoint of {self.run_dir} can be read: " + "; ".join(errors))
 
     def _compile_and_init(self, key, state, initial):
         """Compile the chunk program on a thread while ``init`` compiles and runs."""
@@ -226,7 +261,7 @@ class _Run:
                 if log is not None:
                     log.write(rows)
                 last = {**rows[-1], **_episode_means(rows), **self.last_eval}
-                bar.update(int(state.iteration), n * self.spi / dt, last, train_s)
+                bar.update(int(state.iteration), n * self.spi / dt, last, train_s, self.compile_s)
                 if calls % self.config.checkpoint_every == 0:
                     self._save(state)
         except KeyboardInterrupt:
@@ -381,6 +416,58 @@ class _MetricsLog:
             self.tb.close()
 
 
+def _summary(config: C.TrainConfig, ppo_config, resumed_at) -> str:
+    """The start-up line naming what will be trained."""
+    p = ppo_config
+    what = f"resuming at iteration {resumed_at}" if resumed_at is not False else "from scratch" \
+        if not config.init_policy else f"from {config.init_policy}"
+    return (f"training {p.num_iterations} iterations x {p.steps_per_iteration:,} env-steps "
+            f"({p.num_envs} envs x {p.unroll_length} steps; {p.num_iterations * p.steps_per_iteration:,} env-steps), "
+            f"seed {config.seed}, {what}; observations {config.env.observation_size}")
+
+
+class _Ticker:
+    """While the training program compiles: a line at once, then the elapsed time (every 2 s
+    on a terminal, every 30 s in a log), so that a cold compile (minutes on a 2-core CPU) is
+    not silent. ``say=None``: quiet."""
+
+    def __init__(self, say, stream=sys.stderr):
+        self.say, self.stream, self.stop = say, stream, threading.Event()
+        self.tty = bool(say) and stream.isatty()
+
+    def __enter__(self):
+        if self.say:
+            self.say("compiling the training program (a cold cache takes minutes on a small CPU, a warm one seconds)")
+            self.t0 = time.perf_counter()
+            self.thread = threading.Thread(target=self._tick, daemon=True)
+            self.thread.start()
+        return self
+
+    def _tick(self):
+        period = 2.0 if self.tty else 30.0
+        while not self.stop.wait(period):
+            line = f"compiling ... {time.perf_counter() - self.t0:.0f} s"
+            self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
+            self.stream.flush()
+
+    def __exit__(self, *exc):
+        if self.say:
+            self.stop.set()
+            self.thread.join()
+            if self.tty:
+                self.stream.write("\r\x1b[K")
+        return False
+
+
+def _steps_text(n: float) -> str:
+    """Env-steps with enough digits at every size: 1,536 / 98.3k / 1.23M."""
+    return f"{n:,.0f}" if n < 1e4 else f"{n / 1e3:.1f}k" if n < 1e6 else f"{n / 1e6:.2f}M"
+
+
+def _seconds_text(t: float) -> str:
+    return f"{t:.1f}s" if t < 10 else f"{t:.0f}s" if t < 600 else f"{t / 60:.0f}min"
+
+
 class _Progress:
     """One status line: progress, env-steps/s, return, length, traversals, success."""
 
@@ -388,13 +475,13 @@ class _Progress:
         self.total, self.spi, self.enabled, self.stream = total_iterations, steps_per_iteration, enabled, stream
         self.tty = enabled and stream.isatty()
 
-    def update(self, it: int, sps: float, m: dict, elapsed: float) -> None:
+    def update(self, it: int, sps: float, m: dict, elapsed: float, compile_s: float = 0.0) -> None:
         if not self.enabled:
             return
         frac = it / self.total
         bar = "#" * int(20 * frac) + "-" * (20 - int(20 * frac))
         eta = (self.total - it) * self.spi / max(sps, 1e-9)
-        parts = [f"[{bar}] {it}/{self.total} it", f"{it * self.spi / 1e6:.2f}M steps", f"{sps:,.0f} steps/s",
+        parts = [f"[{bar}] {it}/{self.total} it", f"{_steps_text(it * self.spi)} steps", f"{sps:,.0f} steps/s",
                  f"return {m.get('episode/return', float('nan')):.2f}",
                  f"len {m.get('episode/length', float('nan')):.1f}"]
         for key, label in (("episode/traversals", "trav"), ("episode/success", "success")):
@@ -403,7 +490,7 @@ class _Progress:
         if math.isfinite(m.get("eval/success", float("nan"))):
             parts.append(f"eval {m['eval/success']:.2f} inv {m['eval/inverted_from_flight_passed']:.0f}/"
                          f"{m['eval/inverted_from_flight_reached']:.0f}")
-        parts.append(f"{elapsed:.0f}s<{eta:.0f}s")
+        parts.append(f"train {_seconds_text(elapsed)} (compile {_seconds_text(compile_s)}), left {_seconds_text(eta)}")
         line = " | ".join(parts)
         self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
         self.stream.flush()
