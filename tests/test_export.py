@@ -1,5 +1,8 @@
 """Deployment export: torch / TorchScript parity with the JAX policy, the sidecar, the errors,
-and the C++ (LibTorch) check. Parity is asserted to 1e-5 on 10,000 observations."""
+and the C++ (LibTorch) check. Parity is asserted to 1e-5 on 10,000 observations. The sidecar
+is enough to port the observation: a NumPy flight computer that reads only policy.json
+rebuilds the observations of a recorded flight of the shipped policy (tests/data,
+``record_flight``) to 1e-5."""
 
 import json
 import os
@@ -15,12 +18,14 @@ import pytest
 import torch
 
 from aster_jax import cli, export, rundir
-from aster_jax.config import ConfigError, EnvConfig, TrainConfig, to_dict
+from aster_jax.config import ConfigError, EnvConfig, EpisodeConfig, TrainConfig, TraversalConfig, to_dict
 from aster_jax.dynamics import DynamicsParams
 from aster_jax.networks import NetworkConfig, make_networks, widen_observation
 from aster_jax.observation import ObservationConfig
 
 ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "results" / "policy"
+FLIGHT = Path(__file__).resolve().parent / "data" / "shipped_policy_flight.npz"
 TOL = 1e-5
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit:DeprecationWarning")
 
@@ -42,6 +47,15 @@ def exported(tmp_path_factory, demo):
     out = tmp_path_factory.mktemp("export")
     assert cli.main(["export", str(run), "--out", str(out)]) == 0
     return run, out
+
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory):
+    """The shipped policy (results/policy: 38 observations, heading frame) exported, and its
+    sidecar as parsed from the TEXT of policy.json."""
+    out = tmp_path_factory.mktemp("shipped")
+    result = export.export_policy(SHIPPED, out, check_samples=256)
+    return result, json.loads((out / "policy.json").read_text())
 
 
 @pytest.fixture(scope="module")
@@ -251,6 +265,246 @@ def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height):
         assert np.abs(physical["dx_q1"] / export.K_Q - env_obs[:, :3]).max() > 0.1
 
 
+# ----------------------------------------------------------------------------- porting from the sidecar alone
+def record_flight(path=FLIGHT, n_steps: int = 190) -> None:
+    """Write the recorded flight of tests/data: the shipped policy flying the named track
+    single_loop (upright, inverted, upright gate) from its hover start in the evaluation env
+    (``evaluate.eval_env_config`` of the run's env: nominal parameters), one row per control
+    step t: the raw state at t, the env's queue and observation at t, the policy's action at t;
+    and the track's gates as the track file gives them (position, yaw_deg, inverted).
+    Regenerate with ``python tests/test_export.py --record-flight``."""
+    from aster_jax import evaluate, tracks
+    from aster_jax.env import AsterEnv
+
+    saved = rundir.open_policy(SHIPPED)
+    track_file = tracks.TRACK_DIR / "single_loop.json"
+    track = tracks.load_track(track_file)
+    env = AsterEnv(evaluate.eval_env_config(saved.env_config, tracks=[track]), track=track)
+    step, st = jax.jit(env.step), jax.jit(env.reset)(jax.random.PRNGKey(0))
+    rec = {k: [] for k in ("x_q", "v_q", "quat", "x_l", "v_l", "prev_action", "n_traversed", "wp_pos", "wp_rot",
+                           "obs", "action")}
+    for _ in range(n_steps):
+        ps, a = st.pipeline_state, saved.policy(st.obs)
+        for k in ("x_q", "v_q", "quat", "x_l", "v_l"):
+            rec[k].append(np.asarray(getattr(ps.sys, k)))
+        for k in ("prev_action", "n_traversed", "wp_pos", "wp_rot"):
+            rec[k].append(np.asarray(getattr(ps, k)))
+        rec["obs"].append(np.asarray(st.obs))
+        rec["action"].append(np.asarray(a))
+        st = step(st, a)
+        if bool(st.done):
+            break
+    gates = json.loads(track_file.read_text())["waypoints"]
+    about = {"what": "the shipped policy (results/policy) flying single_loop from its hover start; row t: the state "
+                     "at t, the env's observation at t, the policy's action at t",
+             "written_by": "tests/test_export.py: record_flight", "steps": len(rec["obs"])}
+    np.savez_compressed(path, **{k: np.stack(v) for k, v in rec.items()},
+                        gate_pos=np.array([g["pos"] for g in gates], float),
+                        gate_yaw_deg=np.array([g["yaw_deg"] for g in gates], float),
+                        gate_inverted=np.array([g["inverted"] for g in gates], bool), about=np.array(json.dumps(about)))
+
+
+def _port_rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _port_gate_rot(side, yaw, inverted):
+    """R_T^W as the sidecar's waypoints.gate_frame writes it: rot_z(yaw), @ rot_x(pi) inverted."""
+    frame = side["waypoints"]["gate_frame"]
+    assert frame["R_T^W"].startswith("upright: rot_z(yaw); inverted: rot_z(yaw) @ rot_x(pi)")
+    return _port_rot_z(yaw) @ (np.diag([1.0, -1.0, -1.0]) if inverted else np.eye(3))
+
+
+def _port_quat_to_rot(side, q):
+    """R_B^W of a quaternion in the sidecar's order (Hamilton, body to world), textbook formula."""
+    order = side["conventions"]["attitude"]["quaternion"]["order"]
+    w, x, y, z = (q[..., order.index(c)] for c in "wxyz")
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def _port_observation(side, x_q, v_q, R_B, x_l, v_l, wp1, R_T1, wp2, a_prev):
+    """One module input (physical units) built from the sidecar as a flight computer would:
+    block values by the layout's names and definitions, turned into the heading frame where the
+    block says ``heading_turn``, flattened row-major, the height above the sidecar's floor."""
+    obs = side["observation"]
+    assert obs["vec_order"].startswith("row-major") and obs["input_units"] == "physical"
+    psi = np.arctan2(R_T1[1, 0], R_T1[0, 0])  # observation.heading_frame.H
+    H = _port_rot_z(psi)
+    values = {"dx_q1": wp1 - x_q, "dx_q2": wp2 - x_q, "v_q": v_q, "R_B^T": R_T1.T @ R_B, "x_l^B": R_B.T @ (x_l - x_q),
+              "v_l": v_l, "R_T^W": R_T1, "a_prev": a_prev, "h_q": np.array([x_q[2] - obs["height"]["floor_z_m"]])}
+    out = np.zeros(obs["size"])
+    for block in obs["layout"]:
+        v = values[block["name"]]
+        if block["heading_turn"]:
+            v = H.T @ v
+        lo, hi = block["index"]
+        out[lo:hi] = v.reshape(-1)  # C order = row-major
+    return out
+
+
+def _port_traversed(side, x_prev, x_new, R_B, p_wp, R_T):
+    """The sidecar's traversal test of one step (waypoints.traversal)."""
+    t = side["waypoints"]["traversal"]
+    x_t = R_T[:, 0]
+    crossed = np.dot(x_prev - p_wp, x_t) <= 0.0 and np.dot(x_new - p_wp, x_t) > 0.0
+    theta = np.arccos(np.clip((np.trace(R_T.T @ R_B) - 1.0) / 2.0, -1.0, 1.0))
+    return bool(crossed and np.linalg.norm(x_new - p_wp) < t["L_m"] and theta < t["eps_theta_rad"])
+
+
+def _port_flight(side, f, inverted):
+    """Fly the recorded states through the sidecar's rules: ``(module inputs (n, size), gate
+    index (n,))``. Gates from the track's positions, yaws and ``inverted`` flags; the gate
+    switches by the traversal test; a_prev the documented first one, then the clipped action."""
+    gates = [(p, _port_gate_rot(side, np.radians(y), inv)) for p, y, inv in zip(f["gate_pos"], f["gate_yaw_deg"],
+                                                                                  inverted)]
+    R_B = _port_quat_to_rot(side, f["quat"])
+    a_prev, i, built, queue = np.asarray(side["observation"]["a_prev"]["first"]), 0, [], []
+    for t in range(f["obs"].shape[0]):
+        if t > 0:
+            i += _port_traversed(side, f["x_q"][t - 1], f["x_q"][t], R_B[t], *gates[i])
+            a_prev = np.clip(f["action"][t - 1], -1.0, 1.0)
+        (p1, R1), (p2, _) = gates[i], gates[min(i + 1, len(gates) - 1)]  # waypoints.next: the last one repeats
+        built.append(_port_observation(side, f["x_q"][t], f["v_q"][t], R_B[t], f["x_l"][t], f["v_l"][t],
+                                       p1, R1, p2, a_prev))
+        queue.append(i)
+    return np.stack(built), np.asarray(queue)
+
+
+def test_sidecar_text_alone_rebuilds_the_observations_of_a_recorded_flight(shipped):
+    """The shipped policy's recorded flight of single_loop (tests/data, 190 steps, three gates:
+    upright, inverted, upright): from the parsed policy.json and the raw state only (positions,
+    velocities, quaternion, the track's gate positions, yaws and inverted flags, the actions
+    sent), a NumPy flight computer builds R_B^W and R_T^W, switches gates by the documented
+    traversal test, starts a_prev at the documented hover action and rebuilds every observation
+    to 1e-5 of the env's; the exported module then gives the recorded actions."""
+    import copy
+
+    from aster_jax.dynamics import SystemState
+    from aster_jax.env import AsterState, observe
+
+    result, side = shipped
+    raw = dict(np.load(FLIGHT))
+    n = raw["obs"].shape[0]
+    f = {k: np.asarray(v, np.float64) for k, v in raw.items() if k not in ("about", "gate_inverted")}
+    # The data file is still what the env computes (else regenerate it: record_flight).
+    cfg = rundir.read_config(SHIPPED).env
+    z = lambda *shape: np.zeros((n,) + shape, np.float32)  # noqa: E731
+    sys_state = SystemState(x_q=raw["x_q"], v_q=raw["v_q"], quat=raw["quat"], omega=z(3), thrust=z(), x_l=raw["x_l"],
+                            v_l=raw["v_l"], taut=np.ones(n, bool), tension=z())
+    state = AsterState(sys=sys_state, params=None, wp_pos=raw["wp_pos"], wp_rot=raw["wp_rot"], n_traversed=None,
+                       prev_action=raw["prev_action"], t=None, t_limit=None, t_wp=None, rng=None, is_hdss=None)
+    np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(lambda s: observe(cfg, s)))(state)), raw["obs"], atol=2e-6)
+    assert np.array_equal(np.unique(raw["n_traversed"]), [0, 1, 2])  # two gates passed, the last one current
+
+    # The conventions, checked on their own worked examples.
+    att = side["conventions"]["attitude"]["quaternion"]["example"]
+    np.testing.assert_allclose(_port_quat_to_rot(side, np.asarray(att["quat_wxyz"])), att["R_B^W"], atol=1e-6)
+    for ex in side["waypoints"]["gate_frame"]["examples"]:
+        np.testing.assert_allclose(_port_gate_rot(side, ex["yaw_rad"], ex["inverted"]), ex["R_T^W"], atol=1e-6)
+
+    built, queue = _port_flight(side, f, raw["gate_inverted"])
+    np.testing.assert_array_equal(queue, raw["n_traversed"])  # the same gate switches as the env's
+    np.testing.assert_allclose(built, f["obs"] * side["observation"]["env_to_input"], rtol=0, atol=TOL)
+    k = np.concatenate([b["env_scale"]["value"] if b["env_scale"] else [1.0] * b["size"]
+                        for b in side["observation"]["layout"]])
+    np.testing.assert_allclose(built / k, f["obs"], rtol=0, atol=TOL)  # the env's scaled observation
+    np.testing.assert_array_equal(built[queue == 2, 3:6], built[queue == 2, 0:3])  # last gate: dx_q2 = dx_q1
+
+    # Each documented rule matters: got wrong, the observation differs.
+    def error(side_variant, inverted=raw["gate_inverted"]):
+        return np.abs(_port_flight(side_variant, f, inverted)[0] - built).max()
+
+    variants = {"no heading turn": lambda s: [b.update(heading_turn=False) for b in s["observation"]["layout"]],
+                "floor at 0": lambda s: s["observation"]["height"].update(floor_z_m=0.0),
+                "a_prev starts at 0": lambda s: s["observation"]["a_prev"].update(first=[0.0] * 4)}
+    for name, change in variants.items():
+        other = copy.deepcopy(side)
+        change(other)
+        assert error(other) > 0.09, name
+    assert error(side, np.zeros(3, bool)) > 0.5  # the inverted gate flown as upright
+    # The exported module, fed these inputs, commands the recorded actions.
+    with torch.no_grad():
+        got = export.load_exported(result.out_dir)(torch.from_numpy(built.astype(np.float32))).numpy()
+    np.testing.assert_allclose(got, raw["action"], rtol=0, atol=TOL)
+
+
+def test_sidecar_states_frames_gates_switching_and_first_action_of_the_shipped_policy(shipped):
+    """The porting sections of the shipped policy's sidecar against hand values: z-up world with
+    g = 9.81, FLU body with the thrust along +z_B, the gate frame at yaw 0.3 (upright and
+    inverted, by hand), the run's traversal numbers (L 0.75 m, eps 25 deg), floor 0.1 m, the
+    hover action 2/3.5 - 1 and the run's 298 iterations of 4096 x 32 steps (metrics.csv)."""
+    _, side = shipped
+    conv = side["conventions"]
+    assert conv["world"]["up_axis"] == [0.0, 0.0, 1.0] and conv["world"]["gravity_m_s2"] == [0.0, 0.0, -9.81]
+    assert conv["world"]["g_m_s2"] == 9.81
+    assert conv["body"]["convention"] == "FLU" and conv["body"]["thrust_axis_B"] == [0.0, 0.0, 1.0]
+    assert conv["attitude"]["quaternion"]["order"] == ["w", "x", "y", "z"]
+    c, s = np.cos(0.3), np.sin(0.3)
+    upright, inverted = side["waypoints"]["gate_frame"]["examples"]
+    assert (upright["yaw_rad"], upright["inverted"], inverted["inverted"]) == (0.3, False, True)
+    np.testing.assert_allclose(upright["R_T^W"], [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-6)
+    np.testing.assert_allclose(inverted["R_T^W"], [[c, s, 0], [s, -c, 0], [0, 0, -1]], atol=1e-6)
+    trav = side["waypoints"]["traversal"]
+    assert (trav["L_m"], trav["eps_theta_deg"]) == (0.75, 25.0) and trav["eps_theta_rad"] == pytest.approx(0.436332313)
+    obs = side["observation"]
+    assert obs["height"] == {**obs["height"], "used": True, "floor_z_m": 0.1}
+    assert obs["heading_frame"]["used"] and obs["heading_frame"]["turned_blocks"] == ["dx_q1", "dx_q2", "v_q", "v_l",
+                                                                                      "R_T^W"]
+    assert [b["name"] for b in obs["layout"] if b["heading_turn"]] == obs["heading_frame"]["turned_blocks"]
+    np.testing.assert_allclose(obs["a_prev"]["first"], [2 / 3.5 - 1, 0, 0, 0], rtol=0, atol=1e-7)
+    assert side["action"]["hover_action"] == obs["a_prev"]["first"]
+    assert side["workspace"]["lo_m"] == [-8.0, -8.0, 0.1] and side["workspace"]["hi_m"] == [8.0, 8.0, 8.0]
+    dyn = side["dynamics"]
+    assert dyn["nominal"]["m_q"] == 0.315 and dyn["nominal"]["l"] == 0.4 and dyn["nominal"]["n_substeps"] == 4
+    assert dyn["hover_thrust_N"] == pytest.approx(0.35 * 9.81) and dyn["randomized"] == {"l": 0.2, "m_l": 0.2}
+    src = side["source"]
+    assert (src["iteration"], src["env_steps"]) == (298, 298 * 4096 * 32) and "metrics.csv" in src["iteration_from"]
+    assert "'Q9hs'" in src["iteration_scope"]
+
+
+def test_sidecar_numbers_follow_the_runs_config(tmp_path, demo):
+    """A run with other gravity, payload, traversal tolerances and floor: the sidecar's numbers
+    are that run's (none is a copy of the defaults): gravity [0, 0, -9.7], the hover action
+    2 (0.315 + 0.05) 9.7 / T_max - 1 with the nominal T_max = 3.5 * 9.81 * 0.35 N, L 0.5 m,
+    eps 30 deg, floor 0.2 m."""
+    run = tmp_path / "run"
+    rundir.save_policy(run / "policy", demo[0], demo[1])
+    env = EnvConfig(dynamics={"g": 9.7, "m_l": 0.05}, traversal=TraversalConfig(L=0.5, eps_theta=30.0),
+                    episode=EpisodeConfig(workspace_lo=(-8.0, -8.0, 0.2)))
+    rundir.write_config(run, TrainConfig(env=env))
+    side = export.export_policy(run, tmp_path / "out", check_samples=16).sidecar
+    assert side["conventions"]["world"]["gravity_m_s2"] == [0.0, 0.0, -9.7]
+    t_max = 3.5 * 9.81 * 0.35
+    np.testing.assert_allclose(side["observation"]["a_prev"]["first"], [2 * 0.365 * 9.7 / t_max - 1, 0, 0, 0],
+                               rtol=0, atol=1e-6)
+    assert side["waypoints"]["traversal"]["L_m"] == 0.5 and side["waypoints"]["traversal"]["eps_theta_deg"] == 30.0
+    assert side["observation"]["height"]["floor_z_m"] == 0.2 == side["workspace"]["floor_z_m"]
+    assert side["dynamics"]["nominal"]["m_l"] == 0.05 and not side["observation"]["heading_frame"]["used"]
+
+
+def test_sidecar_iteration_comes_from_the_checkpoint_the_runs_last_checkpoint_or_metrics(tmp_path, demo):
+    """RUN/policy: iteration and env_steps from the run's last checkpoint meta, else the last row
+    of metrics.csv, else null with the reason; a checkpoint's own meta is tested with orbax
+    (test_export_of_an_orbax_checkpoint_records_its_versions_and_iteration)."""
+    run = tmp_path / "run"
+    rundir.save_policy(run / "policy", demo[0], demo[1])
+    progress = lambda: export._training_progress(rundir.open_policy(run))  # noqa: E731
+    unknown = progress()
+    assert unknown["iteration"] is None and unknown["env_steps"] is None and unknown["from"].startswith("unknown")
+    (run / "metrics.csv").write_text("iteration,env_steps,wall_s\n1,512,1.0\n7,3584,7.5\n")
+    assert progress() == {**progress(), "iteration": 7, "env_steps": 3584}
+    for step in (3, 12):  # checkpoint 12 is the last one (numerically, not by name)
+        (run / "checkpoints" / str(step) / "meta").mkdir(parents=True)
+        (run / "checkpoints" / str(step) / "meta" / "metadata").write_text(
+            json.dumps({"iteration": step, "env_steps": step * 512}))
+    got = progress()
+    assert (got["iteration"], got["env_steps"]) == (12, 6144) and "checkpoints/12/meta" in got["from"]
+
+
 # ----------------------------------------------------------------------------- files and sidecar
 def test_export_writes_state_dict_torchscript_sidecar_and_check_files(exported, demo):
     run, out = exported
@@ -285,6 +539,14 @@ def test_export_writes_state_dict_torchscript_sidecar_and_check_files(exported, 
     extra = {"aster_policy.json": ""}
     torch.jit.load(str(out / "policy.ts"), _extra_files=extra)
     assert json.loads(extra["aster_policy.json"])["observation"]["layout"] == layout
+    # ... all of it, parity included, less the sha256 of policy.ts itself (which policy.json has).
+    embedded = json.loads(extra["aster_policy.json"])
+    assert side["sha256"]["torchscript"] == rundir.file_sha256(out / "policy.ts")
+    assert sorted(side["sha256"]) == ["check_actions", "check_observations", "state_dict", "torchscript"]
+    del side["sha256"]["torchscript"]
+    assert embedded == side and embedded["parity"]["max_abs_err"] and side["embedded"]["extra_file"] in extra
+    src = side["source"]  # a bare RUN/policy: no checkpoint, no metrics.csv
+    assert src["iteration"] is None and src["env_steps"] is None and src["iteration_from"].startswith("unknown")
 
 
 def test_export_of_an_orbax_checkpoint_records_its_versions_and_iteration(tmp_path, demo):
@@ -490,3 +752,9 @@ def test_height_observation_run_exports_38_inputs(tmp_path, demo):
     rundir.write_config(run, TrainConfig())
     with pytest.raises(export.NotAPolicyError, match="38 observations .* \\(37 -> 4\\)"):
         export.export_policy(run, tmp_path / "out2", check_samples=16)
+
+
+if __name__ == "__main__":  # python tests/test_export.py --record-flight
+    if sys.argv[1:] == ["--record-flight"]:
+        record_flight()
+        print(f"wrote {FLIGHT}")

@@ -9,12 +9,25 @@ runs). It must not train, step the environment or change a checkpoint. torch is 
 
     DIR/policy.pt                 torch state_dict of TorchPolicy (rebuild: load_exported(DIR))
     DIR/policy.ts                 TorchScript module for ``torch::jit::load`` (LibTorch); the
-                                  sidecar is embedded as the extra file ``aster_policy.json``
+                                  sidecar is embedded as the extra file ``aster_policy.json``,
+                                  the same as policy.json less ``sha256.torchscript`` (its own)
     DIR/policy.json               sidecar: observation layout, scaling, action mapping, control
                                   rate, source checkpoint versions and sha256, parity figures
-    DIR/check_observations.f32    N x 37 float32 (little-endian, row-major): module inputs
+    DIR/check_observations.f32    N x 37 (38) float32 (little-endian, row-major): module inputs
     DIR/check_actions.f32         N x 4 float32: the JAX policy's actions for them
     DIR/policy.onnx               only with ``onnx=True`` (needs the ``onnx`` package)
+
+The sidecar is meant to be enough to port the observation without reading this package:
+besides the layout it holds ``conventions`` (world frame z up and gravity, body frame FLU
+and thrust axis, both measured on the dynamics at export; R_B^W and the quaternion order),
+``waypoints`` (R_T^W from a gate's yaw and inverted flag with worked examples, the current
+and next gate, the traversal test with the run's L and eps_theta, the queue after the last
+gate), ``observation.heading_frame`` / ``height`` (floor z) / ``a_prev`` (the first one, the
+hover action), ``workspace``, ``dynamics`` (the trained vehicle and flight-stack model),
+``control.step_order`` and ``source.iteration`` / ``env_steps`` (from the checkpoint meta, a
+RUN/policy's last checkpoint or metrics.csv row; null with the reason in ``iteration_from``).
+A test rebuilds the observations of a recorded flight of the shipped policy from the
+sidecar's text alone (tests/test_export.py).
 
 ``TorchPolicy.forward(obs)``: ``obs (..., 37)`` in the units of the sidecar (by default the
 physical units: metres, m/s, rotation entries, normalised previous action) -> the deterministic
@@ -54,6 +67,7 @@ FORMAT_VERSION = 1  # of the exported files
 CHECKPOINT_FORMATS = (1,)  # checkpoint formats this version reads (``versions.json: format``)
 PARITY_TOLERANCE = 1e-5  # max |torch - jax| accepted by the export's own check
 OBSERVATION_SIZE, ACTION_SIZE = 37, 4
+EMBEDDED_NAME = "aster_policy.json"  # the sidecar's name inside policy.ts (TorchScript extra file)
 K_Q, K_V, K_L = ObservationConfig().k_q, ObservationConfig().k_v, ObservationConfig().k_l  # paper Table I
 
 
@@ -260,11 +274,242 @@ def task_constants(env: Optional[EnvConfig]) -> dict:
     recorded = env is not None
     env = env if recorded else EnvConfig()
     params = env.dynamics_params()
-    return {"obs": env.obs, "k_q": env.obs.k_q, "k_z": (env.obs.k_q[2],), "k_v": env.obs.k_v, "k_l": env.obs.k_l,
+    return {"env": env, "params": params,
+            "obs": env.obs, "k_q": env.obs.k_q, "k_z": (env.obs.k_q[2],), "k_v": env.obs.k_v, "k_l": env.obs.k_l,
             "T_max": float(params.T_max), "omega_max": [float(v) for v in params.omega_max],
             "rate_hz": 1.0 / float(params.dt), "obs_frame": env.obs.frame, "obs_height": env.obs.height,
             "from": "the run's config (env.obs.k_q, k_v, k_l, env.dynamics over DynamicsParams.nominal())"
                     if recorded else "defaults: paper Table I, DynamicsParams.nominal() (the run recorded no env config)"}
+
+
+# ============================================================================ porting sections
+# What a flight-computer engineer needs besides the layout: frames, the gate frame, the waypoint
+# switching rule, the first a_prev, the workspace, the dynamics the policy was trained in. Every
+# number comes from the run's EnvConfig / DynamicsParams or from the code (measured or computed
+# at export time), never from a copy here.
+EXAMPLE_YAW_RAD = 0.3  # the worked examples of the gate frame (upright and inverted)
+EXAMPLE_QUAT_WXYZ = (0.8, 0.2, -0.4, 0.4)  # a unit quaternion (w, x, y, z) for the worked example
+
+
+def _f32(v) -> float:
+    """A float32 value as the shortest decimal that reads back as it (0.315, not 0.3149999976)."""
+    return float(str(np.float32(v)))
+
+
+def _rows(m) -> list:
+    """A float32 3x3 matrix as a list of rows (``R[i][j]`` = row i, column j)."""
+    return [[_f32(v) for v in row] for row in np.asarray(m, np.float32)]
+
+
+def _axis(v, decimals: int = 3) -> list:
+    """A measured direction, normalised and rounded (``-0.0`` -> ``0.0``)."""
+    v = np.asarray(v, np.float64)
+    return [float(x) + 0.0 for x in np.round(v / np.linalg.norm(v), decimals)]
+
+
+def _measured_axes(params) -> tuple[list, list]:
+    """``(gravity direction in W, thrust axis in B)``, measured on the dynamics at export time:
+    one control step of ``dynamics.step_force`` (drag off, no rate loop) in free fall gives
+    the centre of mass's acceleration, i.e. gravity; one with thrust at a tilted attitude gives
+    ``R_B^W e_thrust T / m + g``, from which the body axis of the thrust follows."""
+    import jax.numpy as jnp
+
+    from aster_jax import dynamics as dyn
+    from aster_jax import so3
+
+    p = params.replace(drag_q=jnp.zeros_like(params.drag_q), drag_l=jnp.zeros_like(params.drag_l))
+    m = p.m_q + p.m_l
+    cm_acc = lambda s: np.asarray((p.m_q * s.v_q + p.m_l * s.v_l) / m / p.dt, np.float64)  # noqa: E731  (from rest)
+    x0 = jnp.array([0.0, 0.0, 5.0])
+    g = cm_acc(dyn.step_force(p, dyn.make_state(p, x0), 0.0, jnp.zeros(3)))
+    quat = so3.quat_exp(jnp.array([0.3, -0.5, 0.2]))
+    thrust = 2.0 * dyn.hover_thrust(p)
+    acc = cm_acc(dyn.step_force(p, dyn.make_state(p, x0, quat=quat), thrust, jnp.zeros(3)))
+    R = np.asarray(so3.quat_to_rot(quat), np.float64)
+    return _axis(g), _axis(R.T @ (acc - g) * float(m) / float(thrust))
+
+
+def _conventions(params) -> dict:
+    """World and body frames, attitude matrix and quaternion conventions."""
+    from aster_jax import so3
+
+    down, thrust_b = _measured_axes(params)
+    g = _f32(params.g)
+    body = {"FLU": [0.0, 0.0, 1.0], "FRD": [0.0, 0.0, -1.0]}
+    name = next((k for k, v in body.items() if v == thrust_b), "neither FLU nor FRD")
+    q = np.asarray(EXAMPLE_QUAT_WXYZ, np.float64)
+    q /= np.linalg.norm(q)
+    return {
+        "world": {"name": "W", "up_axis": [-v + 0.0 for v in down], "gravity_m_s2": [g * v + 0.0 for v in down],
+                  "g_m_s2": g, "axes": "right-handed, z up; x and y are the horizontal axes the track's "
+                                       "gate positions and yaws are given in",
+                  "from": "gravity direction measured on dynamics.step_force at export (free fall); g is "
+                          "DynamicsParams.g of the run's env"},
+        "body": {"name": "B", "convention": name, "thrust_axis_B": thrust_b,
+                 "axes": "x_B forward, y_B left, z_B up along the thrust (right-handed): FLU" if name == "FLU"
+                 else f"thrust along {thrust_b} in B",
+                 "origin": "the quadrotor's centre of mass, position x_q",
+                 "forward": "a track's hover start faces its first gate with x_B along the gate's heading "
+                            "(env.hover_start: R_B^W = rot_z(yaw))",
+                 "body_rates": "omega = (wx, wy, wz) in B, rad/s, right-handed about x_B, y_B, z_B",
+                 "from_FRD_NED": "an estimator in NED with an FRD body gives R_B^W = F R_FRD^NED F, "
+                                 "v_W = F v_NED, x_W = F x_NED, with F = diag(1, -1, -1) (W = north-west-up, "
+                                 "B = FLU); send omega_FRD = F omega_cmd and the thrust T_cmd along -z_FRD"},
+        "attitude": {"matrix": "R_B^W: body to world, v_W = R_B^W v_B; its columns are x_B, y_B, z_B in W",
+                     "quaternion": {"used_by": "the simulator's state (dynamics.SystemState.quat); the "
+                                               "observation itself uses only rotation matrices",
+                                    "order": ["w", "x", "y", "z"], "convention": "Hamilton, unit, same rotation "
+                                    "as R_B^W: v_W = q v_B q^-1",
+                                    "to_matrix": "[[1-2(y^2+z^2), 2(xy-wz), 2(xz+wy)], [2(xy+wz), 1-2(x^2+z^2), "
+                                                 "2(yz-wx)], [2(xz-wy), 2(yz+wx), 1-2(x^2+y^2)]]",
+                                    "example": {"quat_wxyz": [float(v) for v in q],
+                                                "R_B^W": _rows(so3.quat_to_rot(q.astype(np.float32)))},
+                                    "from": "so3.quat_to_rot, evaluated at export"}},
+        "matrices": ob.VEC_ORDER + "; rot_z(a) = [[cos a, -sin a, 0], [sin a, cos a, 0], [0, 0, 1]], "
+                                   "rot_x(a) = [[1, 0, 0], [0, cos a, -sin a], [0, sin a, cos a]]",
+    }
+
+
+def _gate_frame() -> dict:
+    """How R_T^W follows from a gate's yaw and inverted flag, with worked examples."""
+    import jax.numpy as jnp
+
+    from aster_jax import sampler
+
+    yaw = EXAMPLE_YAW_RAD
+    example = lambda inv: {"yaw_rad": yaw, "inverted": inv,  # noqa: E731
+                           "R_T^W": _rows(sampler.waypoint_rot(jnp.float32(yaw), jnp.asarray(inv)))}
+    return {
+        "R_T^W": "upright: rot_z(yaw); inverted: rot_z(yaw) @ rot_x(pi) = [[cos yaw, sin yaw, 0], "
+                 "[sin yaw, -cos yaw, 0], [0, 0, -1]] (rot_z, rot_x: conventions.matrices)",
+        "columns": "R_T^W = [x_T | y_T | z_T], each column a gate axis in W: x_T (column 0) the direction of "
+                   "passage, horizontal at heading yaw; z_T (column 2) the required thrust axis, +z_W upright "
+                   "and -z_W inverted; y_T = z_T x x_T",
+        "yaw": "rad, about +z_W from +x_W to x_T (a track file's yaw_deg in degrees)",
+        "inverse": "yaw = atan2(R_T^W[1][0], R_T^W[0][0]); inverted = R_T^W[2][2] < 0",
+        "general": "a gate given as a full rotation (a track file's 'rot', rows) is R_T^W as written",
+        "examples": [example(False), example(True)],
+        "from": "sampler.waypoint_rot (tracks.py, sampler.py), evaluated at export",
+    }
+
+
+def _waypoints(env: EnvConfig) -> dict:
+    """The current/next waypoint, the traversal test and the queue after a traversal."""
+    import math
+
+    t = env.traversal
+    return {
+        "current": "wp1 (dx_q1, R_T^W, R_B^T, the heading frame): the first gate of the track not yet "
+                   "traversed; index i = 0 at the start",
+        "next": "wp2 (dx_q2): the gate after it, index min(i + 1, N - 1) of the N gates: while the last gate is "
+                "current (and on a one-gate track) wp2 = wp1, the last waypoint repeats",
+        "gate_frame": _gate_frame(),
+        "traversal": {
+            "L_m": float(t.L), "eps_theta_deg": float(t.eps_theta), "eps_theta_rad": math.radians(t.eps_theta),
+            "when": "once per control step, for the current waypoint only (at most one gate per step), between "
+                    "the state of the previous step (x_q_prev) and this step's (x_q, R_B^W), before the "
+                    "observation of this step is built",
+            "rule": "traversed = plane_crossed and distance < L_m and theta < eps_theta_rad",
+            "plane_crossed": "(x_q_prev - p_wp) . x_T <= 0 and (x_q - p_wp) . x_T > 0, with p_wp the gate "
+                             "position and x_T = column 0 of its R_T^W",
+            "distance": "|x_q - p_wp| (m), after the step",
+            "theta": "rotation angle of (R_T^W)^T R_B^W, R_B^W after the step: theta = arccos(clip((trace("
+                     "(R_T^W)^T R_B^W) - 1) / 2, -1, 1)) (rad)",
+            "position": "x_q is the quadrotor's position; the payload plays no part in the test",
+            "from": "the run's env.traversal (config.TraversalConfig), env.traversal",
+        },
+        "after_traversal": "i = i + 1: wp1 becomes the old wp2, wp2 the gate after it (min(i + 1, N - 1)); "
+                           "after the last gate (i == N) the track is complete and the env ends the flight",
+        "training": "in training the queue never ends: after a traversal wp2 becomes wp1 and a fresh "
+                    "sampled gate becomes wp2 (env._advance)",
+    }
+
+
+def _first_action(params) -> list:
+    from aster_jax import dynamics as dyn
+
+    return [_f32(v) for v in np.clip(np.asarray(dyn.hover_action(params), np.float32), -1.0, 1.0)]
+
+
+def _dynamics(env: EnvConfig, params) -> dict:
+    """The vehicle model and flight stack the policy was trained with (nominal values)."""
+    from aster_jax import dynamics as dyn
+
+    values = {}
+    for f in dataclasses.fields(params):
+        v = getattr(params, f.name)
+        if isinstance(v, int):  # static fields (n_substeps)
+            values[f.name] = v
+        else:
+            v = np.asarray(v, np.float32)
+            values[f.name] = _f32(v) if v.ndim == 0 else [_f32(x) for x in v]
+    return {
+        "nominal": values,
+        "randomized": {k: float(v) for k, v in env.randomize},
+        "hover_thrust_N": _f32(dyn.hover_thrust(params)),
+        "units": "SI: kg, m, N, s, rad/s, kg m^2, N m, N s/m",
+        "flight_stack": "the policy was trained behind a modelled stack: collective thrust with a first-order "
+                        "lag tau_thrust, a first-order body-rate loop (tau_rate per axis, moment saturated at "
+                        "moment_max), linear drag drag_q; the commands are held for dt (zero-order hold)",
+        "randomized_note": "training drew each episode's fields named in 'randomized' as nominal * U(1 - s, "
+                           "1 + s); evaluation flies the nominal values",
+        "from": "the run's env.dynamics over DynamicsParams.nominal() and env.randomize",
+    }
+
+
+def _workspace(env: EnvConfig) -> dict:
+    ep = env.episode
+    return {"lo_m": list(ep.workspace_lo), "hi_m": list(ep.workspace_hi), "floor_z_m": float(ep.workspace_lo[2]),
+            "frame": "W", "leaving": "the quadrotor or the payload outside the box [lo_m, hi_m] ends a training or "
+                                     "evaluation flight as a crash (the policy never saw states outside it)",
+            "from": "the run's env.episode.workspace_lo / workspace_hi"}
+
+
+def _heading(obs: ObservationConfig) -> dict:
+    turned = [b.name for b in ob.layout(obs) if b.turns]
+    used = obs.frame == "heading"
+    return {"used": used, "turned_blocks": turned if used else [],
+            "H": "rot_z(psi), psi = atan2(R_T^W[1][0], R_T^W[0][0]) of the current waypoint wp1 (the heading of its "
+                 "x_T's horizontal part; psi = 0 when x_T is vertical)",
+            "rule": "each turned block enters as H^T v (vectors dx_q1, dx_q2, v_q, v_l) and H^T R_T^W (the gate "
+                    "rotation, then vec row-major); R_B^T, x_l^B, a_prev and h_q are not turned" if used
+                    else "not used: every W block enters in W",
+            "from": "the run's env.obs.frame, observation.heading_frame"}
+
+
+def _training_progress(source: rundir.SavedPolicy) -> dict:
+    """``iteration``, ``env_steps`` of the policy and where they come from: the checkpoint's meta,
+    else (a RUN/policy folder) its run's last checkpoint meta or last metrics.csv row."""
+    import csv
+
+    meta = source.meta or {}
+    if meta.get("iteration") is not None:
+        return {"iteration": meta.get("iteration"), "env_steps": meta.get("env_steps"),
+                "from": f"the checkpoint's meta ({source.folder}/meta)"}
+    run = source.run_dir
+    steps = rundir.checkpoint_steps(run / "checkpoints") if source.kind == "policy" else []
+    if steps:
+        path = run / "checkpoints" / str(steps[-1]) / "meta" / "metadata"
+        try:
+            last = json.loads(path.read_text())
+            if last.get("iteration") is not None:
+                return {"iteration": last["iteration"], "env_steps": last.get("env_steps"),
+                        "from": f"the run's last checkpoint meta ({path}; the final policy is saved with it)"}
+        except (OSError, ValueError, AttributeError):
+            pass
+    path = run / "metrics.csv"
+    if source.kind == "policy" and path.is_file():
+        try:
+            with open(path, newline="") as f:
+                rows = list(csv.DictReader(f))
+            if rows:
+                return {"iteration": int(float(rows[-1]["iteration"])), "env_steps": int(float(rows[-1]["env_steps"])),
+                        "from": f"the last row of the run's metrics.csv ({path})"}
+        except (OSError, ValueError, KeyError, csv.Error):
+            pass
+    return {"iteration": None, "env_steps": None,
+            "from": f"unknown: {source.folder} is not a checkpoint and its folder {run} holds no checkpoints/N/meta "
+                    "and no readable metrics.csv"}
 
 
 # ============================================================================ check observations
@@ -385,14 +630,22 @@ def _versions() -> dict:
 def _sidecar(source: rundir.SavedPolicy, input_units: str, consts: dict, module, files: dict) -> dict:
     net = source.policy.network
     scale = observation_scale(input_units, consts["obs"])
+    env, params, obs = consts["env"], consts["params"], consts["obs"]
+    heading = _heading(obs)
     layout, start = [], 0
-    entries = observation_layout(consts["obs"])
+    entries = observation_layout(obs)
     for name, size, frame, unit, key, definition in entries:
         k = consts.get(key) if key else None
         layout.append({"name": name, "index": [start, start + size], "size": size, "frame": frame,
                        "unit": unit if input_units == "physical" or k is None else f"{unit} / {key}",
-                       "env_scale": {"key": key, "value": list(k)} if k else None, "definition": definition})
+                       "env_scale": {"key": key, "value": list(k)} if k else None, "definition": definition,
+                       "heading_turn": name in heading["turned_blocks"]})
         start += size
+    progress = _training_progress(source)
+    init = source.config.init_policy if source.config is not None else ""
+    first_a = _first_action(params)
+    conventions = _conventions(params)
+    body = conventions["body"]["convention"]
     return {
         "format": "aster-jax-policy-export", "format_version": FORMAT_VERSION,
         "files": files,
@@ -422,6 +675,27 @@ def _sidecar(source: rundir.SavedPolicy, input_units: str, consts: dict, module,
             "env_to_input": [float(v) for v in scale],
             "non_finite": "the env replaces NaN by 0 and +-inf by +-1e3 in its scaled observation; the module "
                           "does not check: feed finite values",
+            "frame_labels": {"W": "world (conventions.world)", "H": "heading frame (heading_frame)",
+                             "B": "body (conventions.body)", "T<-B": "rotation taking B coordinates to T (R_B^T)",
+                             "W<-T": "rotation taking gate T coordinates to W (R_T^W)",
+                             "H<-T": "rotation taking T coordinates to H (H^T R_T^W)", "-": "no frame"},
+            "state": "x_q, v_q: quadrotor position (m) and velocity (m/s) in W; R_B^W its attitude "
+                     "(conventions.attitude); x_l, v_l: payload position and velocity in W; wp1, wp2: the current "
+                     "and next gate (waypoints); a_prev: below",
+            "heading_frame": heading,
+            "height": {"used": bool(obs.height), "floor_z_m": float(env.episode.workspace_lo[2]),
+                       "h_q": "z_q - floor_z_m (m): the quadrotor's height above the workspace floor, "
+                              "env input h_q / k_z with k_z = k_q[2]" + ("" if obs.height else " (not in this "
+                                                                        "policy's observation)"),
+                       "from": "the run's env.episode.workspace_lo[2] (observation.HEIGHT_BLOCK)"},
+            "a_prev": {"definition": "the action of the previous control step as the env applied it: "
+                                     "clip(action, -1, 1) (NaN -> 0 first), the policy's output tanh(mean) itself",
+                       "first": first_a,
+                       "first_definition": "before the first action: dynamics.hover_action of the run's nominal "
+                                           "DynamicsParams, [2 (m_q + m_l) g / T_max - 1, 0, 0, 0] (hover thrust, "
+                                           "zero body rates); the env starts a hover start with it (for that "
+                                           "episode's m_l; evaluation flies the nominal one), an HDSS seed with "
+                                           "the seed's own action"},
         },
         "action": {
             "size": net.action_size, "range": [-1.0, 1.0],
@@ -430,12 +704,29 @@ def _sidecar(source: rundir.SavedPolicy, input_units: str, consts: dict, module,
             "T_max_N": float(module.t_max[0]), "omega_max_rad_s": [float(v) for v in module.omega_max],
             "constants_from": consts["from"],
             "previous_action": "feed this step's action as a_prev of the next observation",
+            "frame": f"body rates about the body axes ({body}, conventions.body), rad/s",
+            "thrust": "T_cmd is the total collective thrust of all rotors along +z_B (N), not normalised by the mass",
+            "hover_action": first_a,
         },
         "control": {"rate_hz": consts["rate_hz"], "dt_s": 1.0 / consts["rate_hz"],
                     "loop": "each step: build obs from the state estimate and the previous action, "
-                            "action = forward(obs), send command(action) to the rate controller"},
+                            "action = forward(obs), send command(action) to the rate controller",
+                    "step_order": ["read the state (x_q, v_q, R_B^W, x_l, v_l)",
+                                   "traversal test of the current gate between the previous step's x_q and this "
+                                   "one (waypoints.traversal); if passed, advance the queue",
+                                   "build obs (observation.layout) from the state, wp1, wp2 and a_prev",
+                                   "action = forward(obs); a_prev = clip(action, -1, 1) for the next step",
+                                   "send command(action), held for dt_s"]},
+        "conventions": conventions,
+        "waypoints": _waypoints(env),
+        "workspace": _workspace(env),
+        "dynamics": _dynamics(env, params),
         "source": {"path": str(source.folder), "kind": source.kind, "sha256": source.sha256(),
-                   "iteration": (source.meta or {}).get("iteration"), "env_steps": (source.meta or {}).get("env_steps"),
+                   "iteration": progress["iteration"], "env_steps": progress["env_steps"],
+                   "iteration_from": progress["from"],
+                   "iteration_scope": "this run's own PPO iterations and env steps" + (
+                       f"; its training started from init_policy {init!r}, whose steps are not counted" if init
+                       else ""),
                    "sha256_method": "cd DIR && find . -type f -printf '%P\\n' | LC_ALL=C sort | xargs sha256sum "
                                     "| sha256sum",
                    "versions": source.versions if source.versions is not None else "not recorded by the checkpoint"},
@@ -478,20 +769,47 @@ def export_policy(policy_path, out_dir, *, onnx: bool = False, check_samples: in
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = torch.jit.script(module)
-        scripted.save(str(out_dir / files["torchscript"]), _extra_files={"aster_policy.json": json.dumps(sidecar)})
+    _save_script(scripted, out_dir / files["torchscript"], sidecar)  # parity checks this file first
 
     errs = _parity(source, module, sidecar, out_dir, files, scale, check_samples, seed, consts["obs_height"])
     sidecar["parity"] = {"samples": check_samples, "tolerance": PARITY_TOLERANCE,
                          "max_abs_err": errs, "check_files": "float32 little-endian row-major, "
                          f"[{check_samples}, {n_obs}] module inputs and [{check_samples}, 4] JAX actions"}
     sidecar["sha256"] = {role: rundir.file_sha256(out_dir / name) for role, name in files.items()
-                         if name and role != "sidecar"}
+                         if name and role not in ("sidecar", "torchscript")}
+    sidecar["embedded"] = {
+        "file": files["torchscript"], "extra_file": EMBEDDED_NAME,
+        "content": "this sidecar, identical except sha256.torchscript (policy.ts cannot hold its own sha256; "
+                   "policy.json has no sha256 of itself either)",
+        "read": f"C++: torch::jit::ExtraFilesMap extra{{{{\"{EMBEDDED_NAME}\", \"\"}}}}; torch::jit::load(path, "
+                f"device, extra); Python: extra = {{\"{EMBEDDED_NAME}\": \"\"}}; torch.jit.load(path, "
+                "_extra_files=extra)"}
+    # The final policy.ts carries the final sidecar (less its own sha256); it is re-checked.
+    _save_script(scripted, out_dir / files["torchscript"], sidecar)
+    final_ts = _torchscript_err(out_dir / files["torchscript"], out_dir, files, n_obs)
+    if not np.isclose(final_ts, errs["torchscript"], rtol=0.0, atol=0.0, equal_nan=True):
+        raise ExportError(f"the re-saved {files['torchscript']} gives other actions than the checked one "
+                          f"({final_ts} vs {errs['torchscript']}; files left in {out_dir})")
+    sidecar["sha256"]["torchscript"] = rundir.file_sha256(out_dir / files["torchscript"])
     (out_dir / files["sidecar"]).write_text(json.dumps(sidecar, indent=2) + "\n")
     bad = {k: v for k, v in errs.items() if not v <= PARITY_TOLERANCE}
     if bad:
         raise ExportError(f"parity check failed: max |action - jax action| {bad} > {PARITY_TOLERANCE} "
                           f"(files left in {out_dir} for inspection)")
     return ExportResult(out_dir, {k: v for k, v in files.items() if v}, sidecar, errs)
+
+
+def _save_script(scripted, path: Path, sidecar: dict) -> None:
+    scripted.save(str(path), _extra_files={EMBEDDED_NAME: json.dumps(sidecar, indent=2) + "\n"})
+
+
+def _torchscript_err(path: Path, out_dir: Path, files: dict, n_obs: int) -> float:
+    """Max |action - JAX action| of the TorchScript file on the written check files."""
+    torch = _import_torch()
+    inputs = np.fromfile(out_dir / files["check_observations"], "<f4").reshape(-1, n_obs)
+    actions = np.fromfile(out_dir / files["check_actions"], "<f4").reshape(-1, ACTION_SIZE)
+    with torch.no_grad():
+        return _max_err(_load_script(path)(torch.from_numpy(inputs)), actions)
 
 
 def _check_options(onnx: bool, check_samples: int, input_units: str) -> None:

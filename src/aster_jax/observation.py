@@ -38,7 +38,7 @@ from aster_jax.validate import check, floats, vector
 
 FRAMES = ("world", "heading")
 VEC_ORDER = "row-major: [M00, M01, M02, M10, M11, M12, M20, M21, M22], M[i][j] = row i, column j"
-HEADING = ("H = rot_z(psi): the world frame turned about z_W to the heading psi of the next waypoint's "
+HEADING = ("H = rot_z(psi): the world frame turned about z_W to the heading psi of the current waypoint's "
            "x_T (its horizontal part), env.obs.frame = 'heading'")
 
 
@@ -128,14 +128,15 @@ class Block:
 
 
 PAPER_BLOCKS = (
-    Block("dx_q1", 3, "W", "m", "k_q", "x_wp1 - x_q: quadrotor to the next waypoint", lambda q: q.wp_pos[0] - q.x_q),
+    Block("dx_q1", 3, "W", "m", "k_q", "x_wp1 - x_q: quadrotor to the current waypoint (wp1, the next one to pass)",
+          lambda q: q.wp_pos[0] - q.x_q),
     Block("dx_q2", 3, "W", "m", "k_q", "x_wp2 - x_q: quadrotor to the waypoint after it", lambda q: q.wp_pos[1] - q.x_q),
     Block("v_q", 3, "W", "m/s", "k_v", "quadrotor velocity", lambda q: q.v_q),
     Block("R_B^T", 9, "T<-B", "1", None, "vec((R_T^W)^T R_B^W), " + VEC_ORDER, lambda q: q.wp_rot[0].T @ q.R_B),
     Block("x_l^B", 3, "B", "m", "k_l", "R_B^W^T (x_l - x_q): payload relative to the quadrotor, body frame",
           lambda q: q.R_B.T @ (q.x_l - q.x_q)),
     Block("v_l", 3, "W", "m/s", "k_v", "payload velocity", lambda q: q.v_l),
-    Block("R_T^W", 9, "W<-T", "1", None, "vec(R_T^W) of the next waypoint, " + VEC_ORDER, lambda q: q.wp_rot[0]),
+    Block("R_T^W", 9, "W<-T", "1", None, "vec(R_T^W) of the current waypoint (wp1), " + VEC_ORDER, lambda q: q.wp_rot[0]),
     Block("a_prev", 4, "-", "1", None, "the normalised action sent at the previous control step", lambda q: q.a_prev),
 )
 HEIGHT_BLOCK = Block("h_q", 1, "W", "m", "k_z",
