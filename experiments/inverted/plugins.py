@@ -100,3 +100,29 @@ class RetryEnv(AsterEnv):
         info.update(kept=kept, kept_open=open_ & ~(done & ~retry), kept_uses=uses + retry.astype(jnp.int32),
                     retried=retry.astype(jnp.float32))
         return out.replace(pipeline_state=ps, obs=obs, info=info)
+
+
+class HighInvertedEnv(AsterEnv):
+    """Hypothesis 5's sampler part: the protocol's inverted gates may lie 0.5 m above the
+    floor and up to 2.5 m below the gate before them, where the pull-up into an inverted pass
+    (a climb, then the flip near the apex) has no room. Here the training sampler's inverted
+    gates lie at least ``lo`` high and at most ``max_drop`` below the previous waypoint
+    (heights redrawn uniformly in that range; upright gates and evaluation unchanged)."""
+
+    def __init__(self, config=None, track=None, lo: float = 1.5, max_drop: float = 0.5):
+        super().__init__(config, track)
+        self.lo, self.max_drop = float(lo), float(max_drop)
+
+    def _lift(self, key, p, r, floor):
+        hi = self.cfg.sampler.height[1]
+        lo = jnp.minimum(jnp.maximum(self.lo, floor), hi)
+        z = jax.random.uniform(jax.random.fold_in(key, 0x41), (), minval=lo, maxval=hi)
+        return jnp.where(is_inverted(r), p.at[2].set(z), p), r
+
+    def sample_first_waypoint(self, key):
+        p, r = super().sample_first_waypoint(key)
+        return self._lift(key, p, r, self.lo)
+
+    def sample_next_waypoint(self, key, prev_pos):
+        p, r = super().sample_next_waypoint(key, prev_pos)
+        return self._lift(key, p, r, prev_pos[2] - self.max_drop)

@@ -38,6 +38,8 @@ ARMS = {
     # the policy's own state after the upright gate (plugins.RetryEnv)
     "retry50": ([], lambda cfg: plugins.RetryEnv(cfg, p_retry=0.5)),
     "retry90": ([], lambda cfg: plugins.RetryEnv(cfg, p_retry=0.9, max_uses=8)),
+    # hypothesis 5, the sampler: inverted training gates >= 1.5 m high, <= 0.5 m below the previous
+    "highinv": ([], lambda cfg: plugins.HighInvertedEnv(cfg, lo=1.5, max_drop=0.5)),
 }
 
 
