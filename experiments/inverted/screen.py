@@ -40,6 +40,10 @@ ARMS = {
     "retry90": ([], lambda cfg: plugins.RetryEnv(cfg, p_retry=0.9, max_uses=8)),
     # hypothesis 5, the sampler: inverted training gates >= 1.5 m high, <= 0.5 m below the previous
     "highinv": ([], lambda cfg: plugins.HighInvertedEnv(cfg, lo=1.5, max_drop=0.5)),
+    # hypothesis 4, the batch: the rsl_rl / Genesis-example geometry (8x the envs: 8x the attempts
+    # per update; 4 minibatches x 5 epochs; adaptive learning rate at KL 0.01; initial std 1.0)
+    "rslbatch": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
+                  "ppo.network.init_std=1.0", "validation.every=25"], AsterEnv),
 }
 
 
