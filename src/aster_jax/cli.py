@@ -71,7 +71,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
 def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="default",
                    help="starting config: default (the paper's settings, sized for this machine) or smoke "
-                        "(a minute or two on a CPU)")
+                        "(3,072 env-steps: 1.5 minutes on a 2-core CPU with a cold compilation cache, mostly compiling; "
+                        "tens of seconds with a warm one, which skips XLA but still traces the program)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                    help="override a config field, e.g. --set ppo.num_envs=256 --set env.traversal.L=0.5 (a unique "
                         "field name may drop its groups: --set r_bound=50); repeatable; with --recipe, applied to "

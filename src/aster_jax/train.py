@@ -171,7 +171,7 @@ class _Run:
         self._say(_summary(self.config, self.trainer.config, state is not None and int(state.iteration)))
         with _Ticker(self._say if self.progress and self.primary else None):
             state = self._compile_and_init(key, state, initial)
-        self._say(f"compiled in {self.compile_s:.0f} s (persistent cache: {jax.config.jax_compilation_cache_dir})")
+        self._say(f"compiled in {self.compile_s:.0f} s")
         start_it = int(state.iteration)
         if self.primary:  # written only once the checkpoint (if any) has been read
             rundir.write_config(self.run_dir, self.config)
@@ -437,7 +437,8 @@ class _Ticker:
 
     def __enter__(self):
         if self.say:
-            self.say("compiling the training program (a cold cache takes minutes on a small CPU, a warm one seconds)")
+            self.say("compiling the training program (minutes on a small CPU with a cold cache; a warm one, "
+                     f"{jax.config.jax_compilation_cache_dir}, skips XLA's part)")
             self.t0 = time.perf_counter()
             self.thread = threading.Thread(target=self._tick, daemon=True)
             self.thread.start()
