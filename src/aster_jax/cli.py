@@ -89,9 +89,26 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache-dir", default=None,
                    help="JAX persistent compilation cache (default $ASTER_JAX_CACHE or ~/.cache/aster_jax/xla)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
+    g = p.add_argument_group("several processes or hosts (jax.distributed; README, 'Several processes')")
+    g.add_argument("--distributed", action="store_true",
+                   help="join a multi-process run: the env batch splits over the devices of all processes, "
+                        "process 0 writes the run directory (which must be on a shared file system)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="process 0's address (default: $JAX_COORDINATOR_ADDRESS or the cluster's, e.g. SLURM)")
+    g.add_argument("--num-processes", type=int, default=None, help="processes in all (default: the cluster's)")
+    g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 .. N-1")
 
 
 def _run_train(args: argparse.Namespace) -> int:
+    if (args.coordinator or args.num_processes is not None or args.process_id is not None) and not args.distributed:
+        return _error("--coordinator, --num-processes and --process-id go with --distributed")
+    if args.distributed:  # before anything touches a device (importing config does)
+        from aster_jax import distributed
+
+        try:
+            distributed.init(args.coordinator, args.num_processes, args.process_id)
+        except (ValueError, RuntimeError) as e:
+            return _error(f"--distributed: {str(e).strip().splitlines()[0]}")
     from aster_jax import config as C
     from aster_jax import train
 
