@@ -126,3 +126,21 @@ class HighInvertedEnv(AsterEnv):
     def sample_next_waypoint(self, key, prev_pos):
         p, r = super().sample_next_waypoint(key, prev_pos)
         return self._lift(key, p, r, prev_pos[2] - self.max_drop)
+
+
+class StallCostEnv(AsterEnv):
+    """Hypothesis 5, the discount: a stall (``episode.waypoint_timeout_s``) costs ``-r_bound``
+    like a crash, but ``T`` steps later, so its present value is ``gamma^T`` of a crash's
+    (0.37 at gamma 0.995 and 2 s), and a policy that cannot yet pass learns to wait in front
+    of the gate (``results/screening.md``, "What an attempt is worth"). Here a stall costs
+    ``r_bound / gamma^T`` instead, so that waiting until the stall limit is worth what an
+    immediate crash is; everything else unchanged."""
+
+    def __init__(self, config=None, track=None, gamma: float = 0.995):
+        super().__init__(config, track)
+        steps = int(round(self.cfg.episode.waypoint_timeout_s / self.dt))
+        self.extra = float(self.cfg.reward.r_bound * (gamma ** -steps - 1.0))
+
+    def step(self, state, action):
+        out = super().step(state, action)
+        return out.replace(reward=out.reward - self.extra * out.metrics["stalled"])

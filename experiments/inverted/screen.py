@@ -44,6 +44,11 @@ ARMS = {
     # per update; 4 minibatches x 5 epochs; adaptive learning rate at KL 0.01; initial std 1.0)
     "rslbatch": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                   "ppo.network.init_std=1.0", "validation.every=25"], AsterEnv),
+    # rslbatch + a stall costing what an immediate crash costs (present value; plugins.StallCostEnv):
+    # rslbatch, like retry90, learned to wait in front of the inverted gates
+    "rslbatch-stallcost": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
+                            "ppo.network.init_std=1.0", "validation.every=25"],
+                           lambda cfg: plugins.StallCostEnv(cfg, gamma=0.995)),
 }
 
 
