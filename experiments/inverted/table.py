@@ -46,22 +46,29 @@ def summary(run: Path) -> str:
 
 
 def figure(runs, path: Path) -> None:
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    """One colour per arm (the baseline black), seed 0 solid, seed 1 dashed; the legend names arms."""
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    arms = sorted({run.name.rsplit("-s", 1)[0] for run in runs}, key=lambda a: (a != "baseline", a))
+    colours = {a: ("black" if a == "baseline" else plt.cm.tab10(i % 10)) for i, a in enumerate(arms)}
     for run in runs:
+        arm, _, seed = run.name.rpartition("-s")
         ev = evaluated(rows(run))
         x = [float(r["env_steps"]) for r in ev]
-        style = "-" if "baseline" in run.name else "--"
-        axes[0].plot(x, [float(r["eval/success"]) for r in ev], style, label=run.name)
-        axes[1].plot(x, [float(r["eval/waypoints"]) for r in ev], style, label=run.name)
-        axes[2].plot(x, [float(r["eval/inverted_from_flight_passed"]) for r in ev], style, label=run.name)
+        kw = dict(color=colours[arm], ls="-" if seed == "0" else "--", lw=1.3,
+                  label=arm if seed == "0" else None)
+        axes[0].plot(x, [float(r["eval/success"]) for r in ev], **kw)
+        axes[1].plot(x, [float(r["eval/waypoints"]) for r in ev], **kw)
+        axes[2].plot(x, [float(r["eval/inverted_from_flight_passed"]) for r in ev], **kw)
     for ax, t in zip(axes, ("success (100 validation tracks)", "waypoints passed (of 10)",
-                            "inverted gates passed from flight")):
+                            "inverted gates passed from flight (of ~40-65 reached)")):
         ax.set_title(t, fontsize=10)
         ax.set_xlabel("env-steps")
         ax.grid(alpha=0.3)
-    axes[2].legend(fontsize=7)
-    fig.tight_layout()
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=len(arms), fontsize=8,
+               frameon=False, title="arm (seed 0 solid, seed 1 dashed)", title_fontsize=8)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     fig.savefig(path, dpi=110)
+
 
 
 if __name__ == "__main__":
