@@ -10,8 +10,7 @@
 #   TINY=1 NO_INSTALL=1 bash benchmarks/gpu_check.sh  # here, a dry run on the CPU
 set -u -o pipefail
 cd "$(dirname "$0")/.."
-OUT=${OUT:-gpu_check}
-mkdir -p "$OUT"
+OUT=$(mkdir -p "${OUT:-gpu_check}" && cd "${OUT:-gpu_check}" && pwd)   # absolute from here on
 log() { echo "[$(date +%H:%M:%S)] $*" | tee -a "$OUT/steps.log"; }
 PY=${PY:-python3}
 if [ "${NO_INSTALL:-0}" != 1 ]; then
@@ -21,7 +20,7 @@ if [ "${NO_INSTALL:-0}" != 1 ]; then
 elif [ -x .venv/bin/python ]; then
   PY=${PY_OVERRIDE:-.venv/bin/python}
 fi
-export PYTHONUNBUFFERED=1 ASTER_JAX_CACHE="$PWD/$OUT/xla_cache"
+export PYTHONUNBUFFERED=1 ASTER_JAX_CACHE="$OUT/xla_cache"
 $PY -c "import jax; print('devices:', jax.devices())" 2>&1 | tee -a "$OUT/steps.log"
 if [ "${TINY:-0}" = 1 ]; then
   SIZES="64 128"; SIZE_ARGS="--unroll 8 --minibatches 4 --epochs 2 --iters-per-call 2 --calls 1"
