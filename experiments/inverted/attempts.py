@@ -46,7 +46,7 @@ def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False,
         m, done = out.metrics, out.done > 0
         passed = m["traversals"] > 0
         cur_inv = s0.wp_rot[:, 0, 2, 2] < 0.0
-        start = passed & ~cur_inv & (s0.wp_rot[:, 1, 2, 2] < 0.0) & ~done
+        start = out.info["attempt_start"]  # RetryEnv's own test: an upright gate passed, an inverted one next
         ret = ret + jnp.where(open_, out.reward, 0.0)
         ends = {"success": open_ & passed & cur_inv,
                 "crash": open_ & (m["crash"] > 0), "stall": open_ & (m["stalled"] > 0),

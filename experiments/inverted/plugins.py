@@ -76,7 +76,8 @@ class RetryEnv(AsterEnv):
         state = super().reset(rng)
         info = dict(state.info)
         info.update(kept=state.pipeline_state, kept_open=jnp.zeros((), bool),
-                    kept_uses=jnp.zeros((), jnp.int32), retried=jnp.zeros((), jnp.float32))
+                    kept_uses=jnp.zeros((), jnp.int32), retried=jnp.zeros((), jnp.float32),
+                    attempt_start=jnp.zeros((), bool))
         return state.replace(info=info)
 
     def step(self, state, action):
@@ -98,7 +99,7 @@ class RetryEnv(AsterEnv):
         ps = _tree_where(retry, restored, fresh)
         obs = jnp.where(retry, observe(self.cfg, restored), out.obs)
         info.update(kept=kept, kept_open=open_ & ~(done & ~retry), kept_uses=uses + retry.astype(jnp.int32),
-                    retried=retry.astype(jnp.float32))
+                    retried=retry.astype(jnp.float32), attempt_start=start)
         return out.replace(pipeline_state=ps, obs=obs, info=info)
 
 

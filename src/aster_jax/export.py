@@ -491,12 +491,12 @@ def _training_progress(source: rundir.SavedPolicy) -> dict:
     if steps:
         path = run / "checkpoints" / str(steps[-1]) / "meta" / "metadata"
         try:
-            last = json.loads(path.read_text())
-            if last.get("iteration") is not None:
-                return {"iteration": last["iteration"], "env_steps": last.get("env_steps"),
-                        "from": f"the run's last checkpoint meta ({path}; the final policy is saved with it)"}
-        except (OSError, ValueError, AttributeError):
-            pass
+            last = rundir.checkpoint_meta(path.parents[1]) or {}
+        except rundir.RunError:
+            last = {}
+        if last.get("iteration") is not None:
+            return {"iteration": last["iteration"], "env_steps": last.get("env_steps"),
+                    "from": f"the run's last checkpoint meta ({path}; the final policy is saved with it)"}
     path = run / "metrics.csv"
     if source.kind == "policy" and path.is_file():
         try:

@@ -223,12 +223,19 @@ def _read_json(path: Path) -> Optional[dict]:
     return data if isinstance(data, dict) else None
 
 
+def checkpoint_meta(folder: Path) -> Optional[dict]:
+    """A checkpoint folder's meta (iteration, env_steps, network, config); None if it has none
+    (``IncompatibleError`` if it is not JSON)."""
+    folder = Path(folder)
+    return _read_json(folder / "meta" / "metadata") if (folder / "meta").is_dir() else None
+
+
 def open_versions(folder: Path) -> Optional[dict]:
     """What wrote the policy folder or checkpoint ``folder`` (``versions.json``, else the
     ``versions`` of its meta or config), without loading it; None if not recorded."""
     folder = Path(folder)
     versions = _read_json(folder / "versions.json")
-    meta = _read_json(folder / "meta" / "metadata") if (folder / "meta").is_dir() else None
+    meta = checkpoint_meta(folder)
     for record in (meta, (meta or {}).get("config")):
         if versions is None and isinstance((record or {}).get("versions"), dict):
             versions = record["versions"]
@@ -243,7 +250,7 @@ def open_policy(path) -> SavedPolicy:
     folder, kind = locate(path)
     run_dir = folder.parents[1] if kind == "checkpoint" else folder.parent
     verify_digest(folder)
-    meta = _read_json(folder / "meta" / "metadata") if kind == "checkpoint" else None
+    meta = checkpoint_meta(folder) if kind == "checkpoint" else None
     try:
         if kind == "policy":
             network = C.from_dict(NetworkConfig, json.loads((folder / "network.json").read_text()), "network")

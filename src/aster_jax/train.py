@@ -168,15 +168,15 @@ class _Run:
             return self._finished(latest)
         state = self._restore() if latest is not None else None
         self._say(f"run: {self.run_dir}")
-        self._say(_summary(self.config, self.trainer.config, state is not None and int(state.iteration)))
-        with _Ticker(self._say if self.progress and self.primary else None):
+        self._say(_summary(self.config, self.trainer.config, None if state is None else int(state.iteration)))
+        with _Ticker(self._say if self._talks else None):
             state = self._compile_and_init(key, state, initial)
         self._say(f"compiled in {self.compile_s:.0f} s")
         start_it = int(state.iteration)
         if self.primary:  # written only once the checkpoint (if any) has been read
             rundir.write_config(self.run_dir, self.config)
         log = _MetricsLog(self.run_dir, start_it, self.spi, self.tensorboard) if self.primary else None
-        bar = _Progress(self.total, self.spi, self.progress and self.primary)
+        bar = _Progress(self.total, self.spi, self._talks)
         try:
             state, last, train_s, interrupted = self._loop(state, log, bar, max_calls)
         finally:
@@ -187,9 +187,14 @@ class _Run:
                          train_s=train_s, steps_this_run=(it - start_it) * self.spi, interrupted=interrupted,
                          last_metrics=last, eval_s=self.eval_s)
 
+    @property
+    def _talks(self) -> bool:
+        """Start-up lines and the progress line: with ``progress``, in process 0 only."""
+        return self.progress and self.primary
+
     def _say(self, line: str) -> None:
-        """A start-up line on stderr (with the progress line; not with ``progress=False``)."""
-        if self.progress and self.primary:
+        """A start-up line on stderr."""
+        if self._talks:
             print(line, file=sys.stderr, flush=True)
 
     def _finished(self, latest: int) -> RunResult:
@@ -416,14 +421,22 @@ class _MetricsLog:
             self.tb.close()
 
 
-def _summary(config: C.TrainConfig, ppo_config, resumed_at) -> str:
-    """The start-up line naming what will be trained."""
+def _summary(config: C.TrainConfig, ppo_config, resumed_at: Optional[int]) -> str:
+    """The start-up line naming what will be trained (``resumed_at``: None for a new run)."""
     p = ppo_config
-    what = f"resuming at iteration {resumed_at}" if resumed_at is not False else "from scratch" \
-        if not config.init_policy else f"from {config.init_policy}"
+    if resumed_at is not None:
+        what = f"resuming at iteration {resumed_at}"
+    else:
+        what = f"from {config.init_policy}" if config.init_policy else "from scratch"
     return (f"training {p.num_iterations} iterations x {p.steps_per_iteration:,} env-steps "
             f"({p.num_envs} envs x {p.unroll_length} steps; {p.num_iterations * p.steps_per_iteration:,} env-steps), "
             f"seed {config.seed}, {what}; observations {config.env.observation_size}")
+
+
+def _status(stream, tty: bool, line: str) -> None:
+    """A status line: rewritten in place on a terminal, one line each time in a log."""
+    stream.write(("\r" + line + "\x1b[K") if tty else line + "\n")
+    stream.flush()
 
 
 class _Ticker:
@@ -447,9 +460,7 @@ class _Ticker:
     def _tick(self):
         period = 2.0 if self.tty else 30.0
         while not self.stop.wait(period):
-            line = f"compiling ... {time.perf_counter() - self.t0:.0f} s"
-            self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
-            self.stream.flush()
+            _status(self.stream, self.tty, f"compiling ... {time.perf_counter() - self.t0:.0f} s")
 
     def __exit__(self, *exc):
         if self.say:
@@ -492,9 +503,7 @@ class _Progress:
             parts.append(f"eval {m['eval/success']:.2f} inv {m['eval/inverted_from_flight_passed']:.0f}/"
                          f"{m['eval/inverted_from_flight_reached']:.0f}")
         parts.append(f"train {_seconds_text(elapsed)} (compile {_seconds_text(compile_s)}), left {_seconds_text(eta)}")
-        line = " | ".join(parts)
-        self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
-        self.stream.flush()
+        _status(self.stream, self.tty, " | ".join(parts))
 
     def close(self):
         if self.tty:
