@@ -521,6 +521,30 @@ def test_help_and_the_parser_do_not_import_the_numerical_stack():
     assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
+def test_bad_input_is_answered_before_the_numerical_stack_is_imported(tmp_path):
+    """A bad --set value, an unknown field, a bad vehicle override, a missing run, policy or
+    track: each is one line and exit 2, and jax (brax, torch) is never imported for it."""
+    code = ("import sys; from aster_jax import cli\n"
+            f"tmp, shipped = {str(tmp_path)!r}, {str(Path(__file__).parents[1] / 'results' / 'policy')!r}\n"
+            "for argv in (['train', '--set', 'ppo.num_envs=abc'], ['train', '--set', 'no_such_field=1'],\n"
+            "             ['train', '--set', 'env.dynamics={\"inertia\": 1}'], ['train', '--resume', tmp + '/none'],\n"
+            "             ['eval', tmp + '/none', '--no-figure'], ['eval', shipped, '--track', 'nosuch', '--no-figure'],\n"
+            "             ['export', tmp + '/none', '--out', tmp + '/x']):\n"
+            "    print('RC', cli.main(argv))\n"
+            "print(sorted(m for m in ('jax', 'brax', 'torch', 'mujoco', 'orbax') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert lines[:-1] == ["RC 2"] * 7 and lines[-1] == "[]", out.stdout + out.stderr
+    errors = out.stderr.strip().splitlines()
+    assert len(errors) == 7 and all(e.startswith("error: ") for e in errors), out.stderr
+    assert errors[0] == "error: ppo.num_envs: cannot read 'abc' as int"
+    assert errors[1].startswith("error: no_such_field: unknown config field")
+    assert errors[2] == "error: env.dynamics: inertia must be 3 finite numbers, got 1"
+    assert "no config.json" in errors[3] and "no such policy" in errors[4] and "no such policy" in errors[6]
+    assert errors[5].startswith("error: --track 'nosuch': not a named track (ribbon, ")
+
+
 def test_progress_figures_keep_their_digits_on_small_runs():
     assert [T._steps_text(n) for n in (0, 1536, 98_304, 1_234_567)] == ["0", "1,536", "98.3k", "1.23M"]
     assert [T._seconds_text(t) for t in (0.04, 12.4, 3600)] == ["0.0s", "12s", "60min"]

@@ -27,6 +27,9 @@ BASELINE = ["env.obs.frame=heading", "env.episode.waypoint_timeout_s=2.0", "ppo.
 
 ARMS = {
     "baseline": ([], AsterEnv),
+    # the budget: the baseline's waypoints were still rising at 4e7 (screening_curves.png); the same
+    # run (no schedule depends on the budget, so its first 4e7 env-steps are the baseline's) for 2e8
+    "long2e8": (["ppo.total_env_steps=200000000"], AsterEnv),
     "looptop50": ([], lambda cfg: plugins.LoopTopEnv(cfg, share=0.5)),
     "looptop100": ([], lambda cfg: plugins.LoopTopEnv(cfg, share=1.0)),
     # hypothesis 5: a flip from upright puts the payload on the rotor side for most of the turn,

@@ -109,8 +109,8 @@ def _run_train(args: argparse.Namespace) -> int:
             distributed.init(args.coordinator, args.num_processes, args.process_id)
         except (ValueError, RuntimeError) as e:
             return _error(f"--distributed: {str(e).strip().splitlines()[0]}")
-    from aster_jax import config as C
-    from aster_jax import train
+    from aster_jax import config as C  # no jax: the config and every --set are checked first
+    from aster_jax import rundir
 
     try:
         if args.recipe:
@@ -118,12 +118,21 @@ def _run_train(args: argparse.Namespace) -> int:
         if args.print_config:
             print(C.dumps(C.apply_overrides(C.preset(args.preset), args.overrides)))
             return 0
+        if args.resume:
+            C.apply_overrides(rundir.read_config(args.resume), args.overrides)
+            config, overrides = None, args.overrides  # train checks which fields a resume may change
+        else:
+            config, overrides = C.apply_overrides(C.preset(args.preset), args.overrides), []
         if args.out and not args.resume:
             _check_output(args.out, "--out")
-        config = None if args.resume else C.preset(args.preset)
-        result = train.train(config, args.out, resume=args.resume, overrides=args.overrides,
+    except (C.ConfigError, rundir.RunError) as e:
+        return _error(e)
+    from aster_jax import train
+
+    try:
+        result = train.train(config, args.out, resume=args.resume, overrides=overrides,
                              progress=not args.no_progress, max_calls=args.max_calls, cache_dir=args.cache_dir)
-    except (train.TrainError, C.ConfigError) as e:
+    except train.TrainError as e:
         return _error(e)
     print(f"run: {result.run_dir}")
     print(f"iterations: {result.iterations}  env_steps: {result.env_steps}")
@@ -227,10 +236,21 @@ def _add_eval(p: argparse.ArgumentParser) -> None:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    from aster_jax import evaluate, report as ev
-
     if args.out:
         _check_output(args.out, "--out")
+    from aster_jax import rundir
+
+    from aster_jax.catalog import unknown_track
+
+    try:
+        rundir.locate(args.policy)  # a bad path or track is answered before jax is imported
+    except rundir.RunError as e:
+        return _error(e)
+    for spec in args.track or []:
+        if unknown_track(spec):
+            return _error(unknown_track(spec))
+    from aster_jax import evaluate, report as ev
+
     try:
         rep = ev.evaluate_policy(args.policy, args.track or ["ribbon"], num_tracks=args.num_tracks,
                                  num_waypoints=args.num_waypoints, seed=args.seed, run_sampler=args.run_sampler,
@@ -282,6 +302,13 @@ def _run_export(args: argparse.Namespace) -> int:
     _check_output(args.out, "--out")
     if args.write_demo_policy:
         _check_output(args.policy, "POLICY")
+    else:
+        from aster_jax import rundir
+
+        try:
+            rundir.locate(args.policy)  # a bad path is answered before torch and jax are imported
+        except rundir.RunError as e:
+            return _error(e)
     from aster_jax import export
 
     try:

@@ -3,15 +3,15 @@
 One tree of frozen dataclasses with the paper's names::
 
     TrainConfig                 seed, chunking, checkpoints, init_policy, expert_policy
-    ├── ppo: ppo.PPOConfig      PPO (num_envs, gamma, ...), with network: NetworkConfig
+    ├── ppo: PPOConfig          PPO (num_envs, gamma, ...), with network: NetworkConfig
     └── env: EnvConfig
         ├── obs:       observation.ObservationConfig   k_q, k_v, k_l, frame, height
         ├── reward:    RewardConfig                    lambda_1..3, sigma_p, sigma_theta, C, r_exceed, r_bound, progress
         ├── traversal: TraversalConfig                 L, eps_theta
         ├── episode:   EpisodeConfig                   length_s, waypoint_timeout_s, workspace_lo/hi
-        ├── sampler:   sampler.SamplerConfig           p_inverted, offset_xy, height, region_xy, heading_noise_deg
-        ├── hdss:      hdss.HDSSConfig                 K, dt, hdss_fraction, sampling ranges
-        ├── dynamics   overrides of dynamics.DynamicsParams.nominal, e.g. {"m_l": 0.042}
+        ├── sampler:   SamplerConfig                   p_inverted, offset_xy, height, region_xy, heading_noise_deg
+        ├── hdss:      HDSSConfig                      K, dt, hdss_fraction, sampling ranges
+        ├── dynamics   overrides of the nominal vehicle (vehicle.NOMINAL), e.g. {"m_l": 0.042}
         ├── randomize  per-episode domain randomisation, field -> relative half-width
         └── reset_chunk  performance only
 
@@ -21,6 +21,9 @@ field (a leaf name that is unique in the tree may drop its groups: ``r_bound=50`
 ``apply_overrides`` takes ``name=value`` strings, ``preset(name)`` the named starting points
 (data: ``PRESETS``), ``to_dict`` / ``from_dict`` the JSON form of ``config.json``. A
 ``config.json`` of the earlier flat layout (before 2026-12-22) is read too (``_migrate``).
+
+No jax: the tree, its presets and every override are checked before the numerical stack is
+imported (``aster-jax train --set ...`` answers a bad value at once).
 """
 
 from __future__ import annotations
@@ -30,15 +33,158 @@ import json
 import typing
 from typing import Any, Mapping, Optional
 
-import jax
+import math
+import sys
+
 import numpy as np
 
-from aster_jax.dynamics import DynamicsParams
-from aster_jax.hdss import HDSSConfig
+from aster_jax import vehicle
 from aster_jax.observation import ObservationConfig
-from aster_jax.ppo import PPOConfig
-from aster_jax.sampler import SamplerConfig
 from aster_jax.validate import ConfigError, check, finite_number, floats, vector
+
+ACTIVATION_NAMES = ("elu", "relu", "swish", "tanh")  # networks.ACTIVATIONS
+
+
+# ============================================================================ groups of other modules
+# The config groups of the sampler, HDSS, the networks and PPO live here, not beside the code
+# that uses them, so that the whole tree (and every --set) is checked without importing jax;
+# ``sampler.SamplerConfig``, ``hdss.HDSSConfig``, ``networks.NetworkConfig`` and
+# ``ppo.PPOConfig`` are these classes.
+@dataclasses.dataclass(frozen=True)
+class SamplerConfig:
+    """Ranges of the random waypoint sampler (SPEC §7; this project's choices where the paper
+    is silent). The defaults are the evaluation protocol's random tracks."""
+
+    p_inverted: float = 0.3
+    """probability that a sampled waypoint is inverted (chosen; the paper gives none)."""
+    offset_xy: float = 2.0
+    """m, the next waypoint lies ``U([-offset_xy, offset_xy]^2)`` from the previous one (SPEC §7)."""
+    height: tuple = (0.5, 3.0)
+    """m, absolute height range ``(lo, hi)`` of sampled waypoints (SPEC §7)."""
+    region_xy: float = 5.0
+    """m, sampled waypoints stay within ``|x|, |y| <= region_xy`` (offsets mirrored; chosen)."""
+    heading_noise_deg: float = 45.0
+    """deg, ``x_T`` = the direction of travel turned by ``U(-x, x)`` (chosen)."""
+
+    def __post_init__(self):
+        if isinstance(self.height, list):
+            object.__setattr__(self, "height", tuple(self.height))
+        check(finite_number(self.p_inverted) and 0.0 <= self.p_inverted <= 1.0,
+              "p_inverted", "must be a probability in [0, 1]", self.p_inverted)
+        for name in ("offset_xy", "region_xy"):
+            check(finite_number(getattr(self, name)) and getattr(self, name) >= 0.0, name,
+                  "must be a finite number >= 0", getattr(self, name))
+        check(finite_number(self.heading_noise_deg) and 0.0 <= self.heading_noise_deg <= 180.0,
+              "heading_noise_deg", "must be in [0, 180] degrees", self.heading_noise_deg)
+        check(vector(self.height, 2) and self.height[0] <= self.height[1], "height",
+              "must be two heights (lo, hi) with lo <= hi", self.height)
+
+
+@dataclasses.dataclass(frozen=True)
+class HDSSConfig:
+    """Sampling ranges of the seeding (chosen here; the paper gives only K and dt)."""
+
+    K: int = 60  # back-propagation steps (paper Table I)
+    dt: float = 0.01  # s, step (paper)
+    hdss_fraction: float = 0.9  # share of HDSS seeds in composite resets (paper: 90 %)
+    n_candidates: int = 8  # candidates per seed at most; the first feasible one is kept
+    n_first: int = 2  # drawn for every seed (vmap); the other n_candidates - n_first only for
+    #                  the seeds whose first draws all failed (~10 % of them)
+    retry_fraction: float = 0.25  # under vmap, the second round serves at most this share of the
+    #                  batch (sparse.sparse_cond_bounded); failures beyond it keep their first round
+    speed: tuple = (1.0, 4.0)  # m/s, goal speed
+    approach_cone_deg: float = 30.0  # deg, goal velocity direction within this cone about +x_T
+    tilt_max_deg: float = 20.0  # deg, goal thrust axis within this cone about z_T (< eps_theta)
+    thrust: tuple = (0.2, 2.5)  # goal thrust / ((m_q + m_l) g)
+    cable_cone_deg: float = 30.0  # deg, goal cable direction within this cone about -z_B
+    swing_rate_max: float = 2.0  # rad/s, goal |rho_dot|
+    tension_rate: float = 2.0  # 1/s, goal d|N|/dt / |N| in [-x, x]
+    tension_accel: float = 10.0  # 1/s^2, goal d2|N|/dt2 / |N| in [-x, x]
+    snap_max: float = 40.0  # m/s^4, per-axis half-width of the random snap target
+    snap_tau: float = 0.1  # s, time constant of the snap random process
+    jerk_max: float = 20.0  # m/s^3, per-axis half-width of the random quadrotor jerk (slack)
+    jerk_tau: float = 0.1  # s, time constant of the jerk random process
+    slack_accel: float = 3.0  # m/s^2, taut -> slack (back in time) below this |N| / m_l
+    impact_speed: tuple = (0.2, 1.0)  # m/s, separating speed before a re-tautening impact
+    eps_theta_deg: float = 25.0  # deg, attitude tolerance at the gate (paper Table I)
+    min_steps: int = 20  # a truncated seed must lie at least this many steps before the goal
+    lead: bool = True  # lead-compensate the implied commands for motor lag and rate loop
+
+    def __post_init__(self):
+        if not 0.0 <= self.hdss_fraction <= 1.0:
+            raise ValueError(f"hdss_fraction must be in [0, 1], got {self.hdss_fraction}")
+        if self.K < 3 or self.n_candidates < 1:
+            raise ValueError("K must be >= 3 and n_candidates >= 1")
+        if not 1 <= self.n_first <= self.n_candidates:
+            raise ValueError(f"n_first must be in [1, n_candidates], got {self.n_first}")
+        if not 0.0 < self.retry_fraction <= 1.0:
+            raise ValueError(f"retry_fraction must be in (0, 1], got {self.retry_fraction}")
+        if not 2 <= self.min_steps <= self.K:
+            raise ValueError(f"min_steps must be in [2, K], got {self.min_steps}")
+        if not 0.0 < self.tilt_max_deg < self.eps_theta_deg:
+            raise ValueError("tilt_max_deg must be in (0, eps_theta_deg)")
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """What is needed to rebuild the networks (saved next to every checkpoint)."""
+
+    observation_size: int = 37
+    action_size: int = 4
+    hidden_sizes: tuple[int, ...] = (128, 128)  # paper: two hidden layers of 128
+    activation: str = "tanh"  # not given by the paper
+    normalize_observations: bool = False  # running mean/std before the MLPs (brax's Welford)
+    init_std: float = 0.6  # initial std of the pre-tanh Gaussian
+
+    def __post_init__(self):
+        if self.activation not in ACTIVATION_NAMES:
+            raise ValueError(f"activation must be one of {sorted(ACTIVATION_NAMES)}, got {self.activation!r}")
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (defaults: the paper's scale on a GPU; see train.py presets)."""
+
+    num_envs: int = 8192  # B, parallel environments (paper: 8,192)
+    unroll_length: int = 32  # T, env steps per environment per iteration
+    num_minibatches: int = 16  # M, minibatches per epoch (N / M samples each)
+    num_epochs: int = 4  # passes over the rollout per iteration
+    total_env_steps: int = 410_000_000  # paper: 4.1e8
+    learning_rate: float = 3e-4  # adam
+    max_grad_norm: float = 1.0  # optax.clip_by_global_norm
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2  # surrogate clipping
+    value_coef: float = 0.5
+    entropy_coef: float = 1e-3  # entropy of the pre-tanh Gaussian
+    reward_scaling: float = 1.0  # rewards are multiplied by this in GAE
+    normalize_advantage: bool = True  # per minibatch
+    desired_kl: float = 0.0  # > 0: rsl_rl's adaptive learning rate toward this KL per minibatch (0: fixed)
+    expert_coef: float = 0.0  # weight of the DAgger term toward ``Trainer(expert=...)`` (0: off)
+    network: NetworkConfig = NetworkConfig()
+
+    def __post_init__(self):
+        for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs", "total_env_steps"):
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if (self.num_envs * self.unroll_length) % self.num_minibatches:
+            raise ValueError(f"num_envs * unroll_length = {self.num_envs * self.unroll_length} must be "
+                             f"divisible by num_minibatches = {self.num_minibatches}")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError("gamma and gae_lambda must lie in [0, 1]")
+        if not self.desired_kl >= 0.0:
+            raise ValueError(f"desired_kl must be >= 0 (0: a fixed learning rate), got {self.desired_kl}")
+        if not self.expert_coef >= 0.0:
+            raise ValueError(f"expert_coef must be >= 0 (0: off), got {self.expert_coef}")
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.num_envs * self.unroll_length
+
+    @property
+    def num_iterations(self) -> int:
+        return max(1, math.ceil(self.total_env_steps / self.steps_per_iteration))
 
 
 # ============================================================================ env groups
@@ -161,11 +307,11 @@ class EnvConfig:
             except TypeError as e:
                 raise ConfigError(name, str(e)) from None
         try:
-            params = self.dynamics_params()
-        except (ValueError, TypeError) as e:
+            vehicle.check_overrides(dict(self.dynamics))
+        except ValueError as e:
             raise ConfigError("dynamics", str(e)) from None
         for name, s in self.randomize:
-            check(hasattr(params, name) and name not in ("dt", "n_substeps"), "randomize",
+            check(name in vehicle.NOMINAL, "randomize",
                   f"unknown or static dynamics field {name!r}", dict(self.randomize))
             check(finite_number(s) and 0 <= s < 1, "randomize", f"spread of {name!r} must be in [0, 1)",
                   dict(self.randomize))
@@ -179,8 +325,11 @@ class EnvConfig:
         check(finite_number(self.reset_chunk) and 0 < self.reset_chunk <= 1, "reset_chunk",
               "must be a fraction in (0, 1]", self.reset_chunk)
 
-    def dynamics_params(self) -> DynamicsParams:
-        """Nominal dynamics parameters with the ``dynamics`` overrides applied."""
+    def dynamics_params(self):
+        """Nominal dynamics parameters with the ``dynamics`` overrides applied
+        (``dynamics.DynamicsParams``; imports jax)."""
+        from aster_jax.dynamics import DynamicsParams
+
         return DynamicsParams.nominal(**dict(self.dynamics))
 
     @property
@@ -243,7 +392,19 @@ class TrainConfig:
             check(isinstance(v, int) and not isinstance(v, bool) and v > 0, name, "must be a positive integer", v)
 
 
+_ACCELERATOR_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin", "libtpu",
+                        "jax_plugins")
+
+
 def on_accelerator() -> bool:
+    """Whether jax computes on a GPU or TPU. Without an accelerator plugin installed (and jax
+    not yet imported) the answer is no without importing jax: jax's backend is then the CPU."""
+    import importlib.util
+
+    if "jax" not in sys.modules and not any(importlib.util.find_spec(m) for m in _ACCELERATOR_PLUGINS):
+        return False
+    import jax
+
     return jax.default_backend() in ("gpu", "cuda", "rocm", "tpu")
 
 
@@ -387,7 +548,7 @@ def to_dict(cfg) -> dict:
             return out
         if isinstance(x, tuple):
             return [conv(v) for v in x]
-        if isinstance(x, (np.generic, jax.Array)):
+        if isinstance(x, np.generic) or hasattr(x, "__array__"):  # numpy or jax values
             return np.asarray(x).tolist()
         return x
 

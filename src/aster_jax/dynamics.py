@@ -62,9 +62,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from aster_jax import so3
+from aster_jax import so3, vehicle
+from aster_jax.vehicle import GRAVITY  # noqa: F401 (dynamics.GRAVITY)
 
-GRAVITY = 9.81  # m/s^2, magnitude; the world gravity vector is [0, 0, -GRAVITY] (z up)
 _EPS = 1e-9
 
 
@@ -90,39 +90,12 @@ class DynamicsParams:
 
     @classmethod
     def nominal(cls, **overrides) -> "DynamicsParams":
-        """The paper's vehicle (Table I) with this project's documented model choices.
-
-        ``T_max = 3.5 g (m_q + m_l)``: the paper states a thrust-to-weight ratio of 3.5 for
-        the 315 g quadrotor with its 35 g payload; it is a vehicle property, so it is not
-        rescaled when the payload mass is randomised.
-        Inertia ``[4e-4, 4e-4, 7e-4] kg m^2`` is typical of a 3-inch, 300 g racing quad.
-        The rate loop (``tau_rate = [0.025, 0.025, 0.04] s``, ``moment_max = [0.3, 0.3,
-        0.06] N m``) and motor lag (``tau_thrust = 0.02 s``) mimic a Betaflight rate
-        controller behind 100 Hz commands. ``drag_q = 0.03 N s/m`` (0.15 N at 5 m/s).
-        """
-        f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
-        m_q, m_l = 0.315, 0.035
-        values = dict(
-            m_q=m_q,
-            m_l=m_l,
-            l=0.4,
-            T_max=3.5 * GRAVITY * (m_q + m_l),
-            omega_max=[10.0, 10.0, 3.0],
-            inertia=[4.0e-4, 4.0e-4, 7.0e-4],
-            tau_rate=[0.025, 0.025, 0.04],
-            moment_max=[0.3, 0.3, 0.06],
-            tau_thrust=0.02,
-            drag_q=0.03,
-            drag_l=0.0,
-            restitution=0.0,
-            g=GRAVITY,
-        )
-        static = {k: overrides.pop(k) for k in ("dt", "n_substeps") if k in overrides}
-        unknown = set(overrides) - set(values)
-        if unknown:
-            raise ValueError(f"DynamicsParams has no field(s) {sorted(unknown)}")
-        values.update(overrides)
-        return cls(**{k: f32(v) for k, v in values.items()}, **static)
+        """The paper's vehicle (Table I) with this project's documented model choices
+        (``vehicle.NOMINAL``, where they are explained), with ``overrides`` (checked by
+        ``vehicle.check_overrides``: a ``ValueError`` names a bad field)."""
+        values = {**vehicle.NOMINAL, **vehicle.STATIC, **vehicle.check_overrides(overrides)}
+        static = {k: values.pop(k) for k in vehicle.STATIC}
+        return cls(**{k: jnp.asarray(v, dtype=jnp.float32) for k, v in values.items()}, **static)
 
     @property
     def dt_sub(self) -> float:

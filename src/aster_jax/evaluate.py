@@ -63,6 +63,7 @@ from flax import struct
 from aster_jax import so3
 from aster_jax import sampler as smp
 from aster_jax import tracks as tr
+from aster_jax.catalog import unknown_track
 from aster_jax.config import EnvConfig, EpisodeConfig
 from aster_jax.env import AsterEnv, attitude_error
 
@@ -150,8 +151,7 @@ def resolve_tracks(spec: str, num_tracks: int = 200, num_waypoints: int = 10, se
             raise EvalError(f"{spec}: cannot read the track file ({type(e).__name__}: {e})") from None
     if os.path.exists(spec):
         raise EvalError(f"--track {spec!r}: not a file")
-    raise EvalError(f"--track {spec!r}: not a named track ({', '.join(tr.NAMED_TRACKS)}), not an existing "
-                    f"JSON file, and not 'random'")
+    raise EvalError(unknown_track(spec))
 
 
 # ============================================================================ the compiled flight

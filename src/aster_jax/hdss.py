@@ -103,60 +103,18 @@ rate loop reaches the waypoint within ~5 mm (median) and traverses the gate in >
 from __future__ import annotations
 
 
-import dataclasses
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from aster_jax import dynamics, so3, sparse
+from aster_jax.config import HDSSConfig
 from aster_jax.dynamics import DynamicsParams, SystemState
 
 _EPS = 1e-9
 
 
-@dataclasses.dataclass(frozen=True)
-class HDSSConfig:
-    """Sampling ranges of the seeding (chosen here; the paper gives only K and dt)."""
-
-    K: int = 60  # back-propagation steps (paper Table I)
-    dt: float = 0.01  # s, step (paper)
-    hdss_fraction: float = 0.9  # share of HDSS seeds in composite resets (paper: 90 %)
-    n_candidates: int = 8  # candidates per seed at most; the first feasible one is kept
-    n_first: int = 2  # drawn for every seed (vmap); the other n_candidates - n_first only for
-    #                  the seeds whose first draws all failed (~10 % of them)
-    retry_fraction: float = 0.25  # under vmap, the second round serves at most this share of the
-    #                  batch (sparse.sparse_cond_bounded); failures beyond it keep their first round
-    speed: tuple = (1.0, 4.0)  # m/s, goal speed
-    approach_cone_deg: float = 30.0  # deg, goal velocity direction within this cone about +x_T
-    tilt_max_deg: float = 20.0  # deg, goal thrust axis within this cone about z_T (< eps_theta)
-    thrust: tuple = (0.2, 2.5)  # goal thrust / ((m_q + m_l) g)
-    cable_cone_deg: float = 30.0  # deg, goal cable direction within this cone about -z_B
-    swing_rate_max: float = 2.0  # rad/s, goal |rho_dot|
-    tension_rate: float = 2.0  # 1/s, goal d|N|/dt / |N| in [-x, x]
-    tension_accel: float = 10.0  # 1/s^2, goal d2|N|/dt2 / |N| in [-x, x]
-    snap_max: float = 40.0  # m/s^4, per-axis half-width of the random snap target
-    snap_tau: float = 0.1  # s, time constant of the snap random process
-    jerk_max: float = 20.0  # m/s^3, per-axis half-width of the random quadrotor jerk (slack)
-    jerk_tau: float = 0.1  # s, time constant of the jerk random process
-    slack_accel: float = 3.0  # m/s^2, taut -> slack (back in time) below this |N| / m_l
-    impact_speed: tuple = (0.2, 1.0)  # m/s, separating speed before a re-tautening impact
-    eps_theta_deg: float = 25.0  # deg, attitude tolerance at the gate (paper Table I)
-    min_steps: int = 20  # a truncated seed must lie at least this many steps before the goal
-    lead: bool = True  # lead-compensate the implied commands for motor lag and rate loop
-
-    def __post_init__(self):
-        if not 0.0 <= self.hdss_fraction <= 1.0:
-            raise ValueError(f"hdss_fraction must be in [0, 1], got {self.hdss_fraction}")
-        if self.K < 3 or self.n_candidates < 1:
-            raise ValueError("K must be >= 3 and n_candidates >= 1")
-        if not 1 <= self.n_first <= self.n_candidates:
-            raise ValueError(f"n_first must be in [1, n_candidates], got {self.n_first}")
-        if not 0.0 < self.retry_fraction <= 1.0:
-            raise ValueError(f"retry_fraction must be in (0, 1], got {self.retry_fraction}")
-        if not 2 <= self.min_steps <= self.K:
-            raise ValueError(f"min_steps must be in [2, K], got {self.min_steps}")
-        if not 0.0 < self.tilt_max_deg < self.eps_theta_deg:
-            raise ValueError("tilt_max_deg must be in (0, eps_theta_deg)")
+# HDSSConfig lives in the jax-free config tree (config.py); ``hdss.HDSSConfig`` is it.
 
 
 @struct.dataclass

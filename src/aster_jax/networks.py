@@ -30,12 +30,15 @@ from brax.training import distribution
 from brax.training.acme import running_statistics
 from flax import struct
 
+from aster_jax.config import ACTIVATION_NAMES, NetworkConfig
+
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "tanh": jnp.tanh,
     "elu": jax.nn.elu,
     "relu": jax.nn.relu,
     "swish": jax.nn.swish,
 }
+assert sorted(ACTIVATIONS) == sorted(ACTIVATION_NAMES)  # the names NetworkConfig accepts
 
 
 class MLP(nn.Module):
@@ -56,21 +59,7 @@ class MLP(nn.Module):
                         name="out")(x)
 
 
-@dataclasses.dataclass(frozen=True)
-class NetworkConfig:
-    """What is needed to rebuild the networks (saved next to every checkpoint)."""
-
-    observation_size: int = 37
-    action_size: int = 4
-    hidden_sizes: tuple[int, ...] = (128, 128)  # paper: two hidden layers of 128
-    activation: str = "tanh"  # not given by the paper
-    normalize_observations: bool = False  # running mean/std before the MLPs (brax's Welford)
-    init_std: float = 0.6  # initial std of the pre-tanh Gaussian
-
-    def __post_init__(self):
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+# NetworkConfig lives in the jax-free config tree (config.py); ``networks.NetworkConfig`` is it.
 
 
 @struct.dataclass

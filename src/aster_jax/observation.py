@@ -27,14 +27,14 @@ whole scene turns about z_W.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple, Optional
+from typing import TYPE_CHECKING, Callable, NamedTuple, Optional
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from aster_jax import so3
 from aster_jax.validate import check, floats, vector
+
+if TYPE_CHECKING:  # no jax at import: the config tree (config.py) imports this module
+    import jax
 
 FRAMES = ("world", "heading")
 VEC_ORDER = "row-major: [M00, M01, M02, M10, M11, M12, M20, M21, M22], M[i][j] = row i, column j"
@@ -174,12 +174,17 @@ def index(cfg: ObservationConfig, name: str) -> int:
 def heading_frame(wp_rot: jax.Array) -> jax.Array:
     """``rot_z(psi)`` (3, 3), psi the heading of the waypoint's ``x_T`` projected on the
     horizontal plane; psi = 0 if ``x_T`` is vertical."""
+    import jax.numpy as jnp  # here, not at the top: the config tree imports this module without jax
+
+    from aster_jax import so3
+
     x_t = wp_rot[:, 0]
     return so3.rot_z(jnp.arctan2(x_t[1], x_t[0]))
 
 
 def observe(cfg: ObservationConfig, q: Quantities) -> jax.Array:
     """The scaled observation ``(cfg.size,)``; NaN -> 0, +-inf -> +-1e3."""
+    import jax.numpy as jnp
     H_T = heading_frame(q.wp_rot[0]).T if cfg.frame == "heading" else None
     parts = []
     for b in layout(cfg):  # static

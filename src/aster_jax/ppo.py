@@ -48,7 +48,6 @@ Shapes: ``T = unroll_length``, ``B = num_envs``, ``N = T * B``, ``M = num_miniba
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import jax
@@ -59,54 +58,13 @@ from brax.envs.base import Env
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from aster_jax.networks import NetworkConfig, Networks, PolicyParams, gaussian_entropy, make_networks
+from aster_jax.config import PPOConfig
+from aster_jax.networks import Networks, PolicyParams, gaussian_entropy, make_networks
 
 DATA_AXIS = "data"
 
 
-@dataclasses.dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyper-parameters (defaults: the paper's scale on a GPU; see train.py presets)."""
-
-    num_envs: int = 8192  # B, parallel environments (paper: 8,192)
-    unroll_length: int = 32  # T, env steps per environment per iteration
-    num_minibatches: int = 16  # M, minibatches per epoch (N / M samples each)
-    num_epochs: int = 4  # passes over the rollout per iteration
-    total_env_steps: int = 410_000_000  # paper: 4.1e8
-    learning_rate: float = 3e-4  # adam
-    max_grad_norm: float = 1.0  # optax.clip_by_global_norm
-    gamma: float = 0.99  # discount
-    gae_lambda: float = 0.95
-    clip_eps: float = 0.2  # surrogate clipping
-    value_coef: float = 0.5
-    entropy_coef: float = 1e-3  # entropy of the pre-tanh Gaussian
-    reward_scaling: float = 1.0  # rewards are multiplied by this in GAE
-    normalize_advantage: bool = True  # per minibatch
-    desired_kl: float = 0.0  # > 0: rsl_rl's adaptive learning rate toward this KL per minibatch (0: fixed)
-    expert_coef: float = 0.0  # weight of the DAgger term toward ``Trainer(expert=...)`` (0: off)
-    network: NetworkConfig = NetworkConfig()
-
-    def __post_init__(self):
-        for name in ("num_envs", "unroll_length", "num_minibatches", "num_epochs", "total_env_steps"):
-            if int(getattr(self, name)) <= 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if (self.num_envs * self.unroll_length) % self.num_minibatches:
-            raise ValueError(f"num_envs * unroll_length = {self.num_envs * self.unroll_length} must be "
-                             f"divisible by num_minibatches = {self.num_minibatches}")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
-            raise ValueError("gamma and gae_lambda must lie in [0, 1]")
-        if not self.desired_kl >= 0.0:
-            raise ValueError(f"desired_kl must be >= 0 (0: a fixed learning rate), got {self.desired_kl}")
-        if not self.expert_coef >= 0.0:
-            raise ValueError(f"expert_coef must be >= 0 (0: off), got {self.expert_coef}")
-
-    @property
-    def steps_per_iteration(self) -> int:
-        return self.num_envs * self.unroll_length
-
-    @property
-    def num_iterations(self) -> int:
-        return max(1, math.ceil(self.total_env_steps / self.steps_per_iteration))
+# PPOConfig lives in the jax-free config tree (config.py); ``ppo.PPOConfig`` is it.
 
 
 # ----------------------------------------------------------------------------- data

@@ -28,11 +28,11 @@ import time
 from pathlib import Path
 from typing import Any, Optional
 
-import jax
-import jax.numpy as jnp
-
 from aster_jax import config as C
-from aster_jax.networks import NetworkConfig, PolicyParams, make_networks
+from aster_jax.config import NetworkConfig
+
+# jax, orbax and the networks are imported where a policy is built, saved or loaded, so that the
+# command line finds a bad path (``locate``) or run config (``read_config``) without them.
 
 DIGEST = "files.sha256"  # one "sha256  relative/path" line per file of a checkpoint or policy folder
 POLICY_FORMAT = 1  # bump when the saved policy layout changes (export.CHECKPOINT_FORMATS reads it)
@@ -131,12 +131,18 @@ class Policy:
     """Maps an observation ``(..., obs_size)`` to the deterministic action ``(..., act_size)``."""
 
     network: NetworkConfig
-    params: PolicyParams
+    params: Any  # networks.PolicyParams
 
     def __post_init__(self):
+        import jax
+
+        from aster_jax.networks import make_networks
+
         object.__setattr__(self, "_apply", jax.jit(make_networks(self.network).deterministic_action))
 
-    def __call__(self, obs) -> jax.Array:
+    def __call__(self, obs):
+        import jax.numpy as jnp
+
         return self._apply(self.params, jnp.asarray(obs, jnp.float32))
 
 
@@ -165,6 +171,8 @@ def writer_versions() -> dict:
     """What wrote a policy: the format number and the package versions (``versions.json``)."""
     from importlib import metadata
 
+    import jax
+
     def version(name):
         try:
             return metadata.version(name)
@@ -175,8 +183,10 @@ def writer_versions() -> dict:
             "flax": version("flax"), "orbax": version("orbax-checkpoint"), "brax": version("brax")}
 
 
-def save_policy(path: Path, network: NetworkConfig, params: PolicyParams) -> None:
-    """Write a policy folder (atomically: a ``.tmp`` sibling, renamed when complete)."""
+def save_policy(path: Path, network: NetworkConfig, params) -> None:
+    """Write a policy folder (atomically: a ``.tmp`` sibling, renamed when complete);
+    ``params``: ``networks.PolicyParams``."""
+    import jax
     import orbax.checkpoint as ocp
 
     path = Path(path).absolute()
@@ -245,7 +255,11 @@ def open_versions(folder: Path) -> Optional[dict]:
 def open_policy(path) -> SavedPolicy:
     """The one way back in: a run directory, its ``policy/`` folder or one checkpoint folder
     -> ``SavedPolicy`` (the policy, its run's config, meta and versions)."""
+    import jax
+    import jax.numpy as jnp
     import orbax.checkpoint as ocp
+
+    from aster_jax.networks import make_networks
 
     folder, kind = locate(path)
     run_dir = folder.parents[1] if kind == "checkpoint" else folder.parent

@@ -19,44 +19,16 @@ Upright with yaw psi: ``rot_z(psi)``; inverted: ``rot_z(psi) @ rot_x(pi)``.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import jax
 import jax.numpy as jnp
 
 from aster_jax import so3
-from aster_jax.validate import check, finite_number, vector
+from aster_jax.config import SamplerConfig  # noqa: F401 (sampler.SamplerConfig)
 
 
-@dataclasses.dataclass(frozen=True)
-class SamplerConfig:
-    """Ranges of the random waypoint sampler (SPEC §7; this project's choices where the paper
-    is silent). The defaults are the evaluation protocol's random tracks."""
-
-    p_inverted: float = 0.3
-    """probability that a sampled waypoint is inverted (chosen; the paper gives none)."""
-    offset_xy: float = 2.0
-    """m, the next waypoint lies ``U([-offset_xy, offset_xy]^2)`` from the previous one (SPEC §7)."""
-    height: tuple = (0.5, 3.0)
-    """m, absolute height range ``(lo, hi)`` of sampled waypoints (SPEC §7)."""
-    region_xy: float = 5.0
-    """m, sampled waypoints stay within ``|x|, |y| <= region_xy`` (offsets mirrored; chosen)."""
-    heading_noise_deg: float = 45.0
-    """deg, ``x_T`` = the direction of travel turned by ``U(-x, x)`` (chosen)."""
-
-    def __post_init__(self):
-        if isinstance(self.height, list):
-            object.__setattr__(self, "height", tuple(self.height))
-        check(finite_number(self.p_inverted) and 0.0 <= self.p_inverted <= 1.0,
-              "p_inverted", "must be a probability in [0, 1]", self.p_inverted)
-        for name in ("offset_xy", "region_xy"):
-            check(finite_number(getattr(self, name)) and getattr(self, name) >= 0.0, name,
-                  "must be a finite number >= 0", getattr(self, name))
-        check(finite_number(self.heading_noise_deg) and 0.0 <= self.heading_noise_deg <= 180.0,
-              "heading_noise_deg", "must be in [0, 180] degrees", self.heading_noise_deg)
-        check(vector(self.height, 2) and self.height[0] <= self.height[1], "height",
-              "must be two heights (lo, hi) with lo <= hi", self.height)
+# SamplerConfig lives in the jax-free config tree (config.py); ``sampler.SamplerConfig`` is it.
 
 
 def waypoint_rot(yaw: jax.Array, inverted: jax.Array) -> jax.Array:
