@@ -17,6 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import plugins  # noqa: E402
+import rslhead  # noqa: E402
 
 from aster_jax import config as C  # noqa: E402
 from aster_jax import train  # noqa: E402
@@ -52,6 +53,13 @@ ARMS = {
     "rslbatch-stallcost": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                             "ppo.network.init_std=1.0", "validation.every=25"],
                            lambda cfg: plugins.StallCostEnv(cfg, gamma=0.995)),
+    # hypothesis 4, the policy head: rsl_rl's Gaussian (state-independent std from 1.0, actions
+    # clipped in the env, deployed as clip(mean)) instead of the tanh-squashed one (rslhead.py);
+    # alone, and with rslbatch's geometry (rsl_rl's PPO as a whole). Score with rslhead.py eval.
+    "rslhead": (["ppo.network.init_std=1.0"], lambda cfg: (rslhead.install(), rslhead.ClipEnv(cfg))[1]),
+    "rsl": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
+             "ppo.network.init_std=1.0", "validation.every=25"],
+            lambda cfg: (rslhead.install(), rslhead.ClipEnv(cfg))[1]),
 }
 
 
