@@ -77,6 +77,9 @@ def test_config_defaults_are_paper_table_1():
     ("obs.k_q", (4.0, 0.0, 3.0)), ("sampler.p_inverted", 1.5), ("episode.length_s", 0.0),
     ("episode.workspace_hi", (8.0, 8.0, 0.0)), ("sampler.height", (0.5, 9.0)), ("sampler.region_xy", 9.0),
     ("randomize", {"m_l": 1.2}), ("randomize", {"nope": 0.1}), ("dynamics", {"m_x": 1.0}),
+    ("dynamics", {"inertia": 4e-4}), ("dynamics", {"m_l": [0.1, 0.2, 0.3]}), ("dynamics", {"l": float("nan")}),
+    ("dynamics", {"m_l": True}), ("dynamics", {"n_substeps": 0}), ("dynamics", {"dt": -0.01}),
+    ("dynamics", {"omega_max": [10.0, "x", 3.0]}), ("randomize", {"dt": 0.1}),
 ])
 def test_config_refuses_invalid_values_naming_the_field(path, value):
     with pytest.raises(ConfigError) as e:
@@ -87,6 +90,22 @@ def test_config_refuses_invalid_values_naming_the_field(path, value):
     with pytest.raises(ConfigError) as e:
         config.override(config.TrainConfig(), "env." + path, value)
     assert str(e.value).startswith("env." + path + ": "), str(e.value)
+
+
+def test_the_nominal_vehicle_table_is_the_one_the_dynamics_build():
+    """vehicle.NOMINAL (plain numbers, checked without jax) and DynamicsParams.nominal agree,
+    Table I's values included: T_max = 3.5 g (0.315 + 0.035) = 12.017 N."""
+    from aster_jax import vehicle
+    from aster_jax.dynamics import DynamicsParams
+
+    p = DynamicsParams.nominal()
+    for name, value in vehicle.NOMINAL.items():
+        np.testing.assert_allclose(np.asarray(getattr(p, name)), np.asarray(value, np.float32), rtol=1e-7)
+    assert (p.dt, p.n_substeps) == (0.01, 4) and float(p.T_max) == pytest.approx(3.5 * 9.81 * 0.35)
+    q = DynamicsParams.nominal(m_l=0.05, inertia=(1e-3, 1e-3, 2e-3), n_substeps=8)
+    assert float(q.m_l) == pytest.approx(0.05) and q.n_substeps == 8 and np.asarray(q.inertia).shape == (3,)
+    with pytest.raises(ValueError, match="inertia must be 3 finite numbers"):
+        DynamicsParams.nominal(inertia=1e-3)
 
 
 def test_config_groups_refuse_invalid_values_when_built_directly():
