@@ -2,14 +2,16 @@
 meets an inverted gate right after passing an upright one (issue 35, hypotheses 4 and 5).
 
     .venv/bin/python experiments/inverted/attempts.py RUN [--envs 512] [--steps 3000]
-        [--p-retry 0.5] [--deterministic]
+        [--p-retry 0.5] [--deterministic] [--std 0.6 ...]
 
 An *attempt* starts at the step an upright gate is passed whose successor is inverted, and
 ends at the first of: the inverted gate passed (success), a crash, the stall limit, the time
 limit. Printed: attempts, the share of each outcome, the summed reward from the start to the
 outcome per outcome, and the attempts per 1000 env-steps. ``--p-retry`` flies
 ``plugins.RetryEnv`` (failed attempts restart from their start), so the figure is what a
-retry arm would see at its first iteration.
+retry arm would see at its first iteration. ``--std S`` flies the policy's mean with a fixed
+pre-tanh std S (state-independent) instead of its own: how much exploration noise a policy's
+inverted pass tolerates. ``own_std_mean`` is the policy's own std, averaged over the steps.
 """
 
 import argparse
@@ -30,7 +32,7 @@ from aster_jax.networks import make_networks  # noqa: E402
 OUTCOMES = ("success", "crash", "stall", "time")
 
 
-def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False, seed=0):
+def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False, seed=0, std=None):
     sp = rundir.open_policy(policy_path)
     env = plugins.RetryEnv(sp.env_config, p_retry=p_retry)
     nets = make_networks(sp.policy.network)
@@ -41,7 +43,11 @@ def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False,
         state, open_, ret, tot = carry
         s0 = state.pipeline_state
         dp = nets.dist_params(params, state.obs)
-        a = nets.dist.mode(dp) if deterministic else jnp.tanh(nets.dist.sample_no_postprocessing(dp, key))
+        if std is not None:  # the policy's mean with a fixed pre-tanh std in place of its own
+            raw = dp[..., :4] + std * jax.random.normal(key, dp[..., :4].shape)
+        else:
+            raw = nets.dist.sample_no_postprocessing(dp, key)
+        a = nets.dist.mode(dp) if deterministic else jnp.tanh(raw)
         out = step(state, a)
         m, done = out.metrics, out.done > 0
         passed = m["traversals"] > 0
@@ -57,6 +63,7 @@ def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False,
             tot[k] = tot[k] + jnp.sum(e)
             tot["ret_" + k] = tot["ret_" + k] + jnp.sum(jnp.where(e, ret, 0.0))
         tot["attempts"] = tot["attempts"] + jnp.sum(start)
+        tot["own_std"] = tot["own_std"] + jnp.mean(jax.nn.softplus(dp[..., 4:]) + 0.001)
         tot["retries"] = tot["retries"] + jnp.sum(out.info["retried"])
         tot["inverted_traversals"] = tot["inverted_traversals"] + jnp.sum(m["inverted_traversals"])
         open_ = (open_ & ~ended) | start | (out.info["retried"] > 0)
@@ -65,7 +72,7 @@ def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False,
 
     keys = jax.random.split(jax.random.PRNGKey(seed), steps + 1)
     state = reset(jax.random.split(keys[0], envs))
-    names = ["attempts", "retries", "inverted_traversals"] + list(OUTCOMES) + ["ret_" + k for k in OUTCOMES]
+    names = ["attempts", "retries", "inverted_traversals", "own_std"] + list(OUTCOMES) + ["ret_" + k for k in OUTCOMES]
     tot = {k: jnp.zeros((), jnp.float32) for k in names}
     carry = (state, jnp.zeros((envs,), bool), jnp.zeros((envs,), jnp.float32), tot)
     t0 = time.time()
@@ -73,7 +80,8 @@ def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False,
     tot = {k: float(v) for k, v in carry[3].items()}
     n = sum(tot[k] for k in OUTCOMES)
     row = {"policy": str(policy_path), "envs": envs, "steps": steps, "p_retry": p_retry,
-           "deterministic": deterministic, "attempts": tot["attempts"], "retries": tot["retries"],
+           "deterministic": deterministic, "std": std, "own_std_mean": tot["own_std"] / steps,
+           "attempts": tot["attempts"], "retries": tot["retries"],
            "attempts_per_1000_steps": 1000 * tot["attempts"] / (envs * steps),
            "inverted_traversals_per_1000_steps": 1000 * tot["inverted_traversals"] / (envs * steps),
            "wall_s": round(time.time() - t0, 1)}
@@ -91,8 +99,11 @@ def main(argv=None):
     ap.add_argument("--p-retry", type=float, default=0.0)
     ap.add_argument("--deterministic", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--std", type=float, action="append",
+                    help="fly the policy's mean with this fixed pre-tanh std instead of its own (repeatable)")
     a = ap.parse_args(argv)
-    print(json.dumps(measure(a.policy, a.envs, a.steps, a.p_retry, a.deterministic, a.seed), indent=1))
+    for std in a.std or [None]:
+        print(json.dumps(measure(a.policy, a.envs, a.steps, a.p_retry, a.deterministic, a.seed, std)), flush=True)
 
 
 if __name__ == "__main__":
