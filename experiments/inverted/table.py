@@ -1,6 +1,11 @@
 """The screening table and curves of issue 35 from the runs' files (results/screening.md).
 
     .venv/bin/python experiments/inverted/table.py runs/screen/*-s*      # prints table rows, writes the figure
+    .venv/bin/python experiments/inverted/table.py --out results/screening_curves_2.png \
+        --keep results/screening_runs runs/screen/long2e8-s*               # another figure; keep the curves
+
+``--keep DIR`` writes each run's periodic evaluations (and its last row) as DIR/RUN.csv, which
+this script reads back in place of a run directory (a run's folder is not kept in git).
 
 Per run: the last periodic evaluation (100 validation tracks, seed 2) and, where the run has
 ``eval/`` (``aster-jax eval RUN --track random --seed 2 --num-tracks 1000 --no-figure --out RUN/eval``),
@@ -10,7 +15,6 @@ mean completion time; and the wall time of the run.
 
 import csv
 import json
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -19,9 +23,32 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
+KEEP = ("iteration", "env_steps", "wall_s", "episode/return", "loss/entropy", "eval/success", "eval/waypoints",
+        "eval/completion_time_s", "eval/crashes", "eval/inverted_from_flight_passed",
+        "eval/inverted_from_flight_reached", "eval/inverted_first_passed")
+
+
+def name(run: Path) -> str:
+    return run.stem if run.suffix == ".csv" else run.name
+
+
 def rows(run: Path) -> list[dict]:
-    with open(run / "metrics.csv", newline="") as f:
+    with open(run if run.suffix == ".csv" else run / "metrics.csv", newline="") as f:
         return list(csv.DictReader(f))
+
+
+def keep(run: Path, folder: Path) -> None:
+    rs = rows(run)
+    kept = evaluated(rs) + ([rs[-1]] if rs[-1] not in evaluated(rs) else [])
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / f"{name(run)}.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=[k for k in KEEP if k in rs[0]], extrasaction="ignore")
+        w.writeheader()
+        w.writerows(kept)
+    full = run / "eval" / "metrics.json"
+    if full.is_file():
+        (folder / f"{name(run)}.eval.json").write_text(json.dumps(
+            {"random_summary": json.loads(full.read_text())["random_summary"]}, indent=1))
 
 
 def evaluated(rs):
@@ -32,7 +59,7 @@ def summary(run: Path) -> str:
     rs = rows(run)
     ev = evaluated(rs)[-1]
     wall = float(rs[-1]["wall_s"]) / 60
-    full = run / "eval" / "metrics.json"
+    full = run.with_suffix(".eval.json") if run.suffix == ".csv" else run / "eval" / "metrics.json"
     if full.is_file():
         s = json.loads(full.read_text())["random_summary"]
         inv = s["inverted_from_flight"]
@@ -40,7 +67,7 @@ def summary(run: Path) -> str:
                f"{s['mean_completion_time_s']:.2f}")
     else:
         big = "- | - | - | -"
-    return (f"| {run.name} | {int(rs[-1]['env_steps']):.2e} | {float(ev['eval/success']):.2f} | "
+    return (f"| {name(run)} | {int(rs[-1]['env_steps']):.2e} | {float(ev['eval/success']):.2f} | "
             f"{float(ev['eval/inverted_from_flight_passed']):.0f}/{float(ev['eval/inverted_from_flight_reached']):.0f} | "
             f"{float(ev['eval/waypoints']):.2f} | {big} | {wall:.0f} |")
 
@@ -48,10 +75,10 @@ def summary(run: Path) -> str:
 def figure(runs, path: Path) -> None:
     """One colour per arm (the baseline black), seed 0 solid, seed 1 dashed; the legend names arms."""
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
-    arms = sorted({run.name.rsplit("-s", 1)[0] for run in runs}, key=lambda a: (a != "baseline", a))
+    arms = sorted({name(run).rsplit("-s", 1)[0] for run in runs}, key=lambda a: (a != "baseline", a))
     colours = {a: ("black" if a == "baseline" else plt.cm.tab10(i % 10)) for i, a in enumerate(arms)}
     for run in runs:
-        arm, _, seed = run.name.rpartition("-s")
+        arm, _, seed = name(run).rpartition("-s")
         ev = evaluated(rows(run))
         x = [float(r["env_steps"]) for r in ev]
         kw = dict(color=colours[arm], ls="-" if seed == "0" else "--", lw=1.3,
@@ -72,9 +99,20 @@ def figure(runs, path: Path) -> None:
 
 
 if __name__ == "__main__":
-    runs = [Path(p) for p in sys.argv[1:] if (Path(p) / "metrics.csv").is_file()]
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="run directories or kept CSVs (--keep)")
+    ap.add_argument("--out", default="results/screening_curves.png", help="the figure")
+    ap.add_argument("--keep", help="also write each run's evaluations to this folder")
+    a = ap.parse_args()
+    runs = [Path(p) for p in a.runs if (Path(p) / "metrics.csv").is_file() or Path(p).suffix == ".csv"]
+    if a.keep:
+        for run in runs:
+            if run.suffix != ".csv":
+                keep(run, Path(a.keep))
     print("| run | env-steps | val. success | val. inverted from flight | val. waypoints | 1000 tracks: success | inverted from flight | waypoints | completion s | wall min |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for run in runs:
         print(summary(run))
-    figure(runs, Path("results/screening_curves.png"))
+    figure(runs, Path(a.out))
