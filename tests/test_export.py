@@ -648,7 +648,7 @@ def test_package_imports_without_torch_and_export_says_what_to_install():
             "import aster_jax, aster_jax.export as e\n"
             "try:\n    e.TorchPolicy\nexcept e.MissingDependencyError as x:\n    print('MSG', x)\n"
             "from aster_jax import cli\n"
-            "rc = cli.main(['export', '.', '--out', '/nonexistent/x', '--check-samples', '10'])\n"
+            f"rc = cli.main(['export', {str(SHIPPED)!r}, '--out', '/nonexistent/x', '--check-samples', '10'])\n"
             "print('RC', rc)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
