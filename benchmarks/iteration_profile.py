@@ -10,8 +10,8 @@ best of ``--repeats``; the input is not donated, as in training):
 
 - ``env step``: ``unroll_length`` vmapped ``AsterEnv.step`` calls with actions drawn from a
   uniform law (resets and HDSS included), no policy;
-- ``policy in the rollout``: the policy's forward pass, sample and log-prob on the same number
-  of observations, no env;
+- ``policy in the rollout``: the policy's forward pass, sample and log-prob on a rollout's
+  observations, step by step, no env;
 - ``rollout``: ``Trainer.rollout`` (the two above together, with the episode bookkeeping);
 - ``GAE``: the value network on ``obs`` and ``final_obs`` and ``compute_gae``;
 - ``shuffles``: ``num_epochs`` permutations and gathers of the batch into minibatches;
@@ -92,12 +92,13 @@ def profile(pcfg: ppo.PPOConfig, repeats: int, iterations_per_call: int, warm_it
             return s, s.reward
         return jax.lax.scan(body, env_state, jax.random.split(key, T))
 
-    def policy_only(params, obs, key):
-        def body(acc, k):
-            dp = nets.dist_params(params, obs)
+    def policy_only(params, obs, key):  # obs (T, B, n): each step its own (XLA would hoist a constant one)
+        def body(acc, xs):
+            o, k = xs
+            dp = nets.dist_params(params, o)
             raw = nets.dist.sample_no_postprocessing(dp, k)
             return acc + nets.dist.log_prob(dp, raw).sum(), raw
-        return jax.lax.scan(body, jnp.zeros(()), jax.random.split(key, T))
+        return jax.lax.scan(body, jnp.zeros(()), (obs, jax.random.split(key, T)))
 
     def gae(params, data):
         value = nets.value(params, data.obs)
@@ -144,7 +145,7 @@ def profile(pcfg: ppo.PPOConfig, repeats: int, iterations_per_call: int, warm_it
 
     parts = {
         "env step": (env_only, (state.env_state, key)),
-        "policy in the rollout": (policy_only, (state.params, state.env_state.obs, key)),
+        "policy in the rollout": (policy_only, (state.params, data.obs, key)),
         "rollout": (lambda p, s, e, k: trainer.rollout(p, s, e, k)[:3],
                     (state.params, state.env_state, state.episodes, key)),
         "GAE": (gae, (state.params, data)),
