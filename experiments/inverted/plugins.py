@@ -145,3 +145,109 @@ class StallCostEnv(AsterEnv):
     def step(self, state, action):
         out = super().step(state, action)
         return out.replace(reward=out.reward - self.extra * out.metrics["stalled"])
+
+
+class RollSeedEnv(AsterEnv):
+    """Hypothesis 2 by a directed generator: seeds that contain the rotation into inverted
+    flight. No setting of HDSS's back-propagation (goal thrust, snap, horizon, the goal's cable
+    direction up to the full sphere; ``seed_stats.py``) starts more than 8 % of its inverted
+    seeds below 90 deg of tilt: with a smooth random snap the thrust can only point at the floor
+    for the whole history, a ballistic throw. The shipped policy's pass is a half-roll at full
+    rate with high thrust, 3-4 m/s, the payload whipped round on its taut cable
+    (``tests/data/shipped_policy_flight.npz``), far beyond the snap of HDSS's random process.
+
+    Here a ``share`` of the training resets is a *roll seed*, made by flying the real dynamics
+    forward (the env's own ``dyn.step``, the episode's randomised vehicle): upright flight at
+    ``speed`` along a random heading, climbing at ``vz``, hover thrust for ``n_pre`` steps,
+    then a half-roll about the body's x axis at full roll rate (either sign) with a random
+    thrust and pitch-rate command until the tilt passes 160 deg, then ``n_post`` steps with zero
+    rates. The inverted gate is placed where that flight is then (half a step before, so that
+    the plane is crossed), framed as the sampler's inverted gates (x_T the body's heading), so
+    the open-loop commands pass it; the episode starts at a uniformly drawn step of that flight
+    from its start up to ``min_lead`` steps before the gate, mostly upright (the roll's
+    initiation is the part to learn). Infeasible draws (not inverted within 20 deg at the
+    gate, a gate outside 0.5-3.2 m or the sampler's region, the flight leaving the workspace,
+    or not moving along x_T) fall back to the standard composite reset. The next gate is the
+    sampler's, as after any gate."""
+
+    N = 90  # steps flown per candidate
+
+    def __init__(self, config=None, track=None, share: float = 0.3, speed=(1.5, 4.0), vz=(-0.5, 2.0),
+                 n_pre=(0, 40), n_post=(0, 12), thrust=(-0.2, 0.9), pitch=0.3, min_lead: int = 8):
+        super().__init__(config, track)
+        self.share, self.speed, self.vz = float(share), tuple(speed), tuple(vz)
+        self.n_pre, self.n_post, self.thrust = tuple(n_pre), tuple(n_post), tuple(thrust)
+        self.pitch, self.min_lead = float(pitch), int(min_lead)
+
+    def roll_flight(self, key, params):
+        """One candidate: ``dict(states (N+1,), actions (N,), t_end, gate_pos, gate_rot, feasible)``."""
+        from aster_jax import dynamics as dyn
+        from aster_jax.sampler import waypoint_rot
+        ks = jax.random.split(key, 9)
+        u = lambda k, lo, hi: jax.random.uniform(k, (), minval=lo, maxval=hi)  # noqa: E731
+        r = self.cfg.sampler.region_xy - 1.0
+        psi = u(ks[0], -jnp.pi, jnp.pi)
+        x0 = jnp.array([u(ks[1], -r, r), u(jax.random.fold_in(ks[1], 1), -r, r), u(ks[2], 1.0, 2.5)])
+        heading = jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
+        v0 = u(ks[3], *self.speed) * heading + jnp.array([0.0, 0.0, u(ks[4], *self.vz)])
+        sys0 = dyn.make_state(params, x0, v_q=v0, quat=so3.rot_to_quat(so3.rot_z(psi)))
+        sign = jnp.where(jax.random.bernoulli(ks[5]), 1.0, -1.0)
+        thr = u(ks[6], *self.thrust)
+        pitch = u(jax.random.fold_in(ks[6], 1), -self.pitch, self.pitch)
+        n_pre = jax.random.randint(ks[7], (), self.n_pre[0], self.n_pre[1] + 1)
+        n_post = jax.random.randint(ks[8], (), self.n_post[0], self.n_post[1] + 1)
+        hover = dyn.hover_action(params)
+        roll_a = jnp.array([thr, sign, pitch, 0.0])
+        coast_a = jnp.array([thr, 0.0, 0.0, 0.0])
+
+        def body(carry, t):
+            sys, rolled_at = carry
+            rolled = rolled_at >= 0
+            a = jnp.where(t < n_pre, hover, jnp.where(rolled, coast_a, roll_a))
+            sys1 = dyn.step(params, sys, a)
+            now = (t >= n_pre) & ~rolled & (so3.quat_to_rot(sys1.quat)[2, 2] < math.cos(math.radians(160.0)))
+            return (sys1, jnp.where(now, t + 1, rolled_at)), (sys1, a)
+
+        (_, rolled_at), (traj, acts) = jax.lax.scan(body, (sys0, jnp.int32(-1)), jnp.arange(self.N))
+        states = jax.tree.map(lambda a0, a: jnp.concatenate([a0[None], a]), sys0, traj)
+        t_end = jnp.clip(rolled_at + n_post, 1, self.N)
+        end = jax.tree.map(lambda a: a[t_end], states)
+        R = so3.quat_to_rot(end.quat)
+        xb = R[:, 0].at[2].set(0.0)
+        yaw = jnp.arctan2(xb[1], xb[0])
+        gate_rot = waypoint_rot(yaw, True)
+        gate_pos = end.x_q - 0.5 * (end.x_q - states.x_q[t_end - 1])
+        lo, hi = jnp.asarray(self._lo), jnp.asarray(self._hi)
+        upto = jnp.arange(self.N + 1) <= t_end
+        inside = jnp.all(jnp.where(upto[:, None], (states.x_q > lo + 0.05) & (states.x_q < hi - 0.05)
+                                   & (states.x_l > lo + 0.05) & (states.x_l < hi - 0.05), True))
+        feasible = (rolled_at >= 0) & (attitude_error_deg(R, gate_rot) < 20.0) & inside \
+            & (gate_pos[2] > 0.5) & (gate_pos[2] < 3.2) & jnp.all(jnp.abs(gate_pos[:2]) < self.cfg.sampler.region_xy) \
+            & (jnp.dot(end.v_q, gate_rot[:, 0]) > 0.5) & (t_end - self.min_lead >= 0) \
+            & jnp.all(jnp.isfinite(states.x_q))
+        return dict(states=states, actions=acts, t_end=t_end, gate_pos=gate_pos, gate_rot=gate_rot,
+                    feasible=feasible, rolled_at=rolled_at, n_pre=n_pre)
+
+    def roll_seed(self, key, params):
+        """``(sys, prev_action, gate_pos, gate_rot, feasible, index)``: a seed on a candidate."""
+        k_f, k_i = jax.random.split(key)
+        f = self.roll_flight(k_f, params)
+        i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - self.min_lead, 0) + 1)
+        sys = jax.tree.map(lambda a: a[i], f["states"])
+        from aster_jax import dynamics as dyn
+        a_prev = jnp.where(i > 0, f["actions"][jnp.maximum(i - 1, 0)], dyn.hover_action(params))
+        return sys, a_prev, f["gate_pos"], f["gate_rot"], f["feasible"], i
+
+    def _training_start(self, params, k_seed, k_wp):
+        base = super()._training_start(params, k_seed, k_wp)
+        k_use, k_roll, k_next = jax.random.split(jax.random.fold_in(k_seed, 0x5011), 3)
+        sys, a_prev, p1, r1, ok, _ = self.roll_seed(k_roll, params)
+        p2, r2 = self.sample_next_waypoint(k_next, p1)
+        use = (jax.random.uniform(k_use) < self.share) & ok
+        roll = (sys, a_prev, jnp.stack([p1, p2]), jnp.stack([r1, r2]), jnp.ones((), bool))
+        return jax.tree.map(lambda a, b: jnp.where(use, a, b), roll, base)
+
+
+def attitude_error_deg(rot_B, wp_rot):
+    from aster_jax.env import attitude_error
+    return jnp.degrees(attitude_error(rot_B, wp_rot))

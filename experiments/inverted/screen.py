@@ -60,6 +60,9 @@ ARMS = {
     "rsl": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
              "ppo.network.init_std=1.0", "validation.every=25"],
             lambda cfg: (rslhead.install(), rslhead.ClipEnv(cfg))[1]),
+    # hypothesis 2 by a directed generator: 30 % of the resets on a forward-flown half-roll into an
+    # inverted gate placed where it ends (plugins.RollSeedEnv; roll_stats.py)
+    "rollseed30": ([], lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
 }
 
 

@@ -1,0 +1,62 @@
+"""What the roll seeds of ``plugins.RollSeedEnv`` are (issue 35, hypothesis 2): feasible share,
+where seeds start (tilt), how far before the gate, the payload at the gate, and whether the
+recorded open-loop commands, flown from the seed through the env's own step, pass the gate.
+
+    .venv/bin/python experiments/inverted/roll_stats.py [N]
+"""
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import plugins  # noqa: E402
+
+from aster_jax import dynamics as dyn, so3  # noqa: E402
+from aster_jax.config import EnvConfig  # noqa: E402
+from aster_jax.env import traversal  # noqa: E402
+
+
+def main(n: int):
+    cfg = EnvConfig()
+    env = plugins.RollSeedEnv(cfg)
+
+    def one(k):
+        k_p, k_f, k_i = jax.random.split(k, 3)
+        params = env._params(k_p)
+        f = env.roll_flight(k_f, params)
+        i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - env.min_lead, 0) + 1)
+        tilt = jnp.degrees(jnp.arccos(jnp.clip(jax.vmap(so3.quat_to_rot)(f["states"].quat)[:, 2, 2], -1, 1)))
+        s_end = jax.tree.map(lambda a: a[f["t_end"]], f["states"])
+        zlB = jnp.dot(so3.quat_to_rot(s_end.quat)[:, 2], s_end.x_l - s_end.x_q)
+
+        # replay: the recorded commands from seed i, through dyn.step, until a traversal
+        s_i = jax.tree.map(lambda a: a[i], f["states"])
+        def body2(c, t):
+            sys, passed = c
+            a = f["actions"][t]
+            sys1 = dyn.step(params, sys, a)
+            ok, _, _ = traversal(cfg, sys.x_q, sys1.x_q, so3.quat_to_rot(sys1.quat), f["gate_pos"], f["gate_rot"])
+            keep = t >= i
+            sys1 = jax.tree.map(lambda x, y: jnp.where(keep, x, y), sys1, sys)
+            return (sys1, passed | (ok & keep)), None
+        (_, passed), _ = jax.lax.scan(body2, (s_i, jnp.zeros((), bool)), jnp.arange(env.N))
+        return dict(feasible=f["feasible"], tilt_seed=tilt[i], lead=f["t_end"] - i, zlB=zlB,
+                    speed=jnp.linalg.norm(s_end.v_q), gate_z=f["gate_pos"][2], roll_steps=f["rolled_at"] - f["n_pre"],
+                    taut=s_end.taut, passed=passed)
+
+    out = {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(0), n)).items()}
+    f = out["feasible"]
+    p = lambda k: "/".join(f"{v:.0f}" for v in np.percentile(out[k][f], [10, 50, 90]))  # noqa: E731
+    print(f"roll seeds, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
+          f"share < 90 deg {np.mean(out['tilt_seed'][f] < 90):.2f}; steps before the gate {p('lead')}; "
+          f"roll steps {p('roll_steps')}; gate speed {np.percentile(out['speed'][f], [10, 50, 90]).round(1)} m/s; "
+          f"gate height {np.percentile(out['gate_z'][f], [10, 50, 90]).round(2)} m; payload below the rotor plane at the gate "
+          f"{np.mean(out['zlB'][f] < 0):.2f}, cable taut {np.mean(out['taut'][f]):.2f}; open-loop replay passes {np.mean(out['passed'][f]):.3f}")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 2000)
