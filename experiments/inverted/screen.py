@@ -63,6 +63,12 @@ ARMS = {
     # hypothesis 2 by a directed generator: 30 % of the resets on a forward-flown half-roll into an
     # inverted gate placed where it ends (plugins.RollSeedEnv; roll_stats.py)
     "rollseed30": ([], lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
+    # the dose (rollseed30-s0 passed 23 % of upright roll seeds at 4e7, s1 none) and rslbatch's
+    # batch (upright flight three times faster) with the roll seeds
+    "rollseed60": ([], lambda cfg: plugins.RollSeedEnv(cfg, share=0.6)),
+    "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
+                             "ppo.network.init_std=1.0", "validation.every=25"],
+                            lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
 }
 
 
