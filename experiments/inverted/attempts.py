@@ -2,7 +2,7 @@
 meets an inverted gate right after passing an upright one (issue 35, hypotheses 4 and 5).
 
     .venv/bin/python experiments/inverted/attempts.py RUN [--envs 512] [--steps 3000]
-        [--p-retry 0.5] [--deterministic] [--std 0.6 ...]
+        [--p-retry 0.5] [--deterministic] [--std 0.6 ...] [--straight]
 
 An *attempt* starts at the step an upright gate is passed whose successor is inverted, and
 ends at the first of: the inverted gate passed (success), a crash, the stall limit, the time
@@ -32,9 +32,17 @@ from aster_jax.networks import make_networks  # noqa: E402
 OUTCOMES = ("success", "crash", "stall", "time")
 
 
-def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False, seed=0, std=None):
+class StraightRetryEnv(plugins.StraightTransitionEnv, plugins.RetryEnv):
+    """RetryEnv's attempt bookkeeping on StraightTransitionEnv's transitions."""
+
+    def __init__(self, config=None, track=None, p_retry=0.0):
+        plugins.StraightTransitionEnv.__init__(self, config, track)
+        self.p_retry, self.max_uses = float(p_retry), 4
+
+
+def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False, seed=0, std=None, straight=False):
     sp = rundir.open_policy(policy_path)
-    env = plugins.RetryEnv(sp.env_config, p_retry=p_retry)
+    env = (StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_config, p_retry=p_retry)
     nets = make_networks(sp.policy.network)
     params = sp.policy.params
     reset, step = jax.vmap(env.reset), jax.vmap(env.step)
@@ -79,7 +87,7 @@ def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False,
     carry, _ = jax.jit(lambda c, k: jax.lax.scan(one, c, k))(carry, keys[1:])
     tot = {k: float(v) for k, v in carry[3].items()}
     n = sum(tot[k] for k in OUTCOMES)
-    row = {"policy": str(policy_path), "envs": envs, "steps": steps, "p_retry": p_retry,
+    row = {"policy": str(policy_path), "straight": straight, "envs": envs, "steps": steps, "p_retry": p_retry,
            "deterministic": deterministic, "std": std, "own_std_mean": tot["own_std"] / steps,
            "attempts": tot["attempts"], "retries": tot["retries"],
            "attempts_per_1000_steps": 1000 * tot["attempts"] / (envs * steps),
@@ -101,9 +109,11 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--std", type=float, action="append",
                     help="fly the policy's mean with this fixed pre-tanh std instead of its own (repeatable)")
+    ap.add_argument("--straight", action="store_true",
+                    help="the transitions of plugins.StraightTransitionEnv (the inverted gate 2-4 m ahead of the upright one)")
     a = ap.parse_args(argv)
     for std in a.std or [None]:
-        print(json.dumps(measure(a.policy, a.envs, a.steps, a.p_retry, a.deterministic, a.seed, std)), flush=True)
+        print(json.dumps(measure(a.policy, a.envs, a.steps, a.p_retry, a.deterministic, a.seed, std, a.straight)), flush=True)
 
 
 if __name__ == "__main__":

@@ -173,11 +173,19 @@ class RollSeedEnv(AsterEnv):
     N = 90  # steps flown per candidate
 
     def __init__(self, config=None, track=None, share: float = 0.3, speed=(1.5, 4.0), vz=(-0.5, 2.0),
-                 n_pre=(0, 40), n_post=(0, 12), thrust=(-0.2, 0.9), pitch=0.3, min_lead: int = 8):
+                 n_pre=(0, 40), n_post=(0, 12), thrust=(-0.2, 0.9), pitch=0.3, min_lead: int = 8,
+                 tilt0_deg: float = 0.0, cable0_deg: float = 0.0, swing0: float = 0.0, pre_rate: float = 0.0,
+                 pre_thrust: float = 0.0):
         super().__init__(config, track)
         self.share, self.speed, self.vz = float(share), tuple(speed), tuple(vz)
         self.n_pre, self.n_post, self.thrust = tuple(n_pre), tuple(n_post), tuple(thrust)
         self.pitch, self.min_lead = float(pitch), int(min_lead)
+        # the "wide" variant: the flight before the roll as flight has it, not level and still:
+        # initial tilt up to tilt0_deg, the cable up to cable0_deg from the vertical swinging at up
+        # to swing0 rad/s, and during the n_pre steps a random constant rate command (normalised,
+        # up to pre_rate per axis) and thrust (hover +- pre_thrust); zeros give the level start
+        self.tilt0, self.cable0 = math.radians(tilt0_deg), math.radians(cable0_deg)
+        self.swing0, self.pre_rate, self.pre_thrust = float(swing0), float(pre_rate), float(pre_thrust)
 
     def roll_flight(self, key, params):
         """One candidate: ``dict(states (N+1,), actions (N,), t_end, gate_pos, gate_rot, feasible)``."""
@@ -190,13 +198,29 @@ class RollSeedEnv(AsterEnv):
         x0 = jnp.array([u(ks[1], -r, r), u(jax.random.fold_in(ks[1], 1), -r, r), u(ks[2], 1.0, 2.5)])
         heading = jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
         v0 = u(ks[3], *self.speed) * heading + jnp.array([0.0, 0.0, u(ks[4], *self.vz)])
-        sys0 = dyn.make_state(params, x0, v_q=v0, quat=so3.rot_to_quat(so3.rot_z(psi)))
+        kw = jax.random.split(jax.random.fold_in(key, 0x3A1D), 6)
+        if self.tilt0 > 0.0 or self.cable0 > 0.0:  # static: the level start draws nothing more
+            tilt_axis = jax.random.uniform(kw[0], (), minval=-jnp.pi, maxval=jnp.pi)
+            tilt = u(kw[1], 0.0, self.tilt0)
+            phi = tilt * jnp.array([jnp.cos(tilt_axis), jnp.sin(tilt_axis), 0.0])
+            quat = so3.rot_to_quat(so3.rot_z(psi) @ so3.quat_to_rot(so3.quat_exp(phi)))
+            c_ang, c_az = u(kw[2], 0.0, self.cable0), u(kw[3], -jnp.pi, jnp.pi)
+            rho = jnp.array([jnp.sin(c_ang) * jnp.cos(c_az), jnp.sin(c_ang) * jnp.sin(c_az), -jnp.cos(c_ang)])
+            w = jax.random.uniform(kw[4], (3,), minval=-self.swing0, maxval=self.swing0)
+            sys0 = dyn.make_state(params, x0, x_l=x0 + params.l * rho, v_q=v0,
+                                  v_l=v0 + params.l * jnp.cross(w, rho), quat=quat)
+        else:
+            sys0 = dyn.make_state(params, x0, v_q=v0, quat=so3.rot_to_quat(so3.rot_z(psi)))
         sign = jnp.where(jax.random.bernoulli(ks[5]), 1.0, -1.0)
         thr = u(ks[6], *self.thrust)
         pitch = u(jax.random.fold_in(ks[6], 1), -self.pitch, self.pitch)
         n_pre = jax.random.randint(ks[7], (), self.n_pre[0], self.n_pre[1] + 1)
         n_post = jax.random.randint(ks[8], (), self.n_post[0], self.n_post[1] + 1)
         hover = dyn.hover_action(params)
+        if self.pre_rate > 0.0 or self.pre_thrust > 0.0:
+            hover = hover + jnp.concatenate([
+                jax.random.uniform(kw[5], (1,), minval=-self.pre_thrust, maxval=self.pre_thrust),
+                jax.random.uniform(jax.random.fold_in(kw[5], 1), (3,), minval=-self.pre_rate, maxval=self.pre_rate)])
         roll_a = jnp.array([thr, sign, pitch, 0.0])
         coast_a = jnp.array([thr, 0.0, 0.0, 0.0])
 
@@ -251,3 +275,43 @@ class RollSeedEnv(AsterEnv):
 def attitude_error_deg(rot_B, wp_rot):
     from aster_jax.env import attitude_error
     return jnp.degrees(attitude_error(rot_B, wp_rot))
+
+
+class StraightTransitionEnv(AsterEnv):
+    """The transition's geometry: in the sampler, an inverted gate after an upright one lies
+    U(-2, 2)^2 m from it (median 1.6 m) in any direction, so the median transition turns 97 deg
+    from the upright gate's x_T, and 54 % of the inverted gates lie behind it (bearing > 90
+    deg), all before a half-roll that itself takes 0.3 s. Here such an inverted training gate is
+    placed ``dist`` m (horizontally) AHEAD of the upright gate, within ``cone_deg`` of its x_T
+    (clipped to the sampler's region), its x_T the direction of travel with the sampler's
+    heading noise, its height the sampler's; every other gate as sampled."""
+
+    def __init__(self, config=None, track=None, dist=(2.0, 4.0), cone_deg: float = 30.0):
+        super().__init__(config, track)
+        self.dist, self.cone = tuple(dist), math.radians(cone_deg)
+
+    def _straighten(self, key, prev_pos, prev_rot, pos, rot):
+        from aster_jax.sampler import waypoint_rot
+        k1, k2, k3 = jax.random.split(key, 3)
+        ang = jnp.arctan2(prev_rot[1, 0], prev_rot[0, 0]) + jax.random.uniform(k1, (), minval=-self.cone, maxval=self.cone)
+        d = jax.random.uniform(k2, (), minval=self.dist[0], maxval=self.dist[1])
+        r = self.cfg.sampler.region_xy
+        xy = jnp.clip(prev_pos[:2] + d * jnp.array([jnp.cos(ang), jnp.sin(ang)]), -r, r)
+        new_pos = jnp.concatenate([xy, pos[2:]])
+        dxy = xy - prev_pos[:2]
+        noise = math.radians(self.cfg.sampler.heading_noise_deg)
+        yaw = jnp.arctan2(dxy[1], dxy[0]) + jax.random.uniform(k3, (), minval=-noise, maxval=noise)
+        use = is_inverted(rot) & ~is_inverted(prev_rot)
+        return jnp.where(use, new_pos, pos), jnp.where(use, waypoint_rot(yaw, True), rot)
+
+    def _resample_queue(self, operand):
+        rng, n, wp_pos, wp_rot = operand
+        q_pos, q_rot = super()._resample_queue(operand)
+        key = jax.random.fold_in(jax.random.fold_in(rng, 0x57A1), n)
+        p, r = self._straighten(key, q_pos[0], q_rot[0], q_pos[1], q_rot[1])
+        return jnp.stack([q_pos[0], p]), jnp.stack([q_rot[0], r])
+
+    def _training_start(self, params, k_seed, k_wp):
+        sys, a_prev, wp_pos, wp_rot, use = super()._training_start(params, k_seed, k_wp)
+        p, r = self._straighten(jax.random.fold_in(k_wp, 0x57A2), wp_pos[0], wp_rot[0], wp_pos[1], wp_rot[1])
+        return sys, a_prev, jnp.stack([wp_pos[0], p]), jnp.stack([wp_rot[0], r]), use

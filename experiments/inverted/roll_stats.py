@@ -2,7 +2,9 @@
 where seeds start (tilt), how far before the gate, the payload at the gate, and whether the
 recorded open-loop commands, flown from the seed through the env's own step, pass the gate.
 
-    .venv/bin/python experiments/inverted/roll_stats.py [N]
+    .venv/bin/python experiments/inverted/roll_stats.py [N] [--wide]
+
+``--wide``: the variant whose flight before the roll is not level and still (``WIDE``).
 """
 
 import sys
@@ -20,9 +22,12 @@ from aster_jax.config import EnvConfig  # noqa: E402
 from aster_jax.env import traversal  # noqa: E402
 
 
-def main(n: int):
+WIDE = dict(tilt0_deg=30.0, cable0_deg=30.0, swing0=2.0, pre_rate=0.3, pre_thrust=0.3)
+
+
+def main(n: int, wide: bool = False):
     cfg = EnvConfig()
-    env = plugins.RollSeedEnv(cfg)
+    env = plugins.RollSeedEnv(cfg, **(WIDE if wide else {}))
 
     def one(k):
         k_p, k_f, k_i = jax.random.split(k, 3)
@@ -51,7 +56,7 @@ def main(n: int):
     out = {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(0), n)).items()}
     f = out["feasible"]
     p = lambda k: "/".join(f"{v:.0f}" for v in np.percentile(out[k][f], [10, 50, 90]))  # noqa: E731
-    print(f"roll seeds, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
+    print(f"roll seeds{' (wide)' if wide else ''}, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
           f"share < 90 deg {np.mean(out['tilt_seed'][f] < 90):.2f}; steps before the gate {p('lead')}; "
           f"roll steps {p('roll_steps')}; gate speed {np.percentile(out['speed'][f], [10, 50, 90]).round(1)} m/s; "
           f"gate height {np.percentile(out['gate_z'][f], [10, 50, 90]).round(2)} m; payload below the rotor plane at the gate "
@@ -59,4 +64,5 @@ def main(n: int):
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 2000)
+    args = [a for a in sys.argv[1:] if a != "--wide"]
+    main(int(args[0]) if args else 2000, "--wide" in sys.argv)

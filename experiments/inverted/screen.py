@@ -66,6 +66,11 @@ ARMS = {
     # the dose (rollseed30-s0 passed 23 % of upright roll seeds at 4e7, s1 none) and rslbatch's
     # batch (upright flight three times faster) with the roll seeds
     "rollseed60": ([], lambda cfg: plugins.RollSeedEnv(cfg, share=0.6)),
+    # roll seeds whose flight before the roll is as flight has it (tilted up to 30 deg, the cable
+    # swinging, random rates and thrust; roll_stats.py --wide: 49 % feasible, so share 0.6 gives
+    # ~29 % of the resets, rollseed30's dose)
+    "rollwide60": ([], lambda cfg: plugins.RollSeedEnv(cfg, share=0.6, tilt0_deg=30.0, cable0_deg=30.0, swing0=2.0,
+                                                       pre_rate=0.3, pre_thrust=0.3)),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),

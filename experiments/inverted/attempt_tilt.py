@@ -1,0 +1,68 @@
+"""Where the transitions of flight fail (issue 35): each attempt (an upright gate passed, an
+inverted one next; ``attempts.py``) flown with the policy's stochastic actions in the training
+env, classified by its end (pass, the quadrotor or the payload on the floor, another crash,
+stall, time) with the largest tilt reached during it: whether the policy tried to turn over.
+
+    .venv/bin/python experiments/inverted/attempt_tilt.py RUN_OR_POLICY [--straight]
+
+``--straight``: the transitions of ``plugins.StraightTransitionEnv``. 512 envs x 1500 steps.
+"""
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import attempts, plugins
+from aster_jax import rundir, so3
+from aster_jax.networks import make_networks
+pol = sys.argv[1]
+straight = "--straight" in sys.argv[2:]
+sp = rundir.open_policy(pol)
+env = (attempts.StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_config, p_retry=0.0)
+nets = make_networks(sp.policy.network); params = sp.policy.params
+E, T = 512, 1500
+def one(c, key):
+    st, open_, maxtilt, rec = c
+    s0 = st.pipeline_state
+    was_over = maxtilt > 90.0
+    dp = nets.dist_params(params, st.obs)
+    a = jnp.tanh(nets.dist.sample_no_postprocessing(dp, key))
+    out = jax.vmap(env.step)(st, a)
+    m = out.metrics; done = out.done > 0
+    passed = m["traversals"] > 0; cur_inv = s0.wp_rot[:, 0, 2, 2] < 0
+    start = out.info["attempt_start"]
+    tilt = jnp.degrees(jnp.arccos(jnp.clip(jax.vmap(so3.quat_to_rot)(s0.sys.quat)[:, 2, 2], -1, 1)))
+    maxtilt = jnp.where(open_, jnp.maximum(maxtilt, tilt), maxtilt)
+    # where the turn-over happens: the first step of an attempt past 90 deg of tilt
+    over = open_ & ~was_over & (maxtilt > 90.0)
+    dx = s0.wp_pos[:, 0] - s0.sys.x_q
+    geo = jnp.stack([jnp.linalg.norm(dx[:, :2], axis=-1), dx[:, 2], s0.sys.x_q[:, 2], s0.sys.v_q[:, 2],
+                     jnp.linalg.norm(s0.sys.v_q, axis=-1)], -1)
+    succ = open_ & passed & cur_inv; ended = succ | (open_ & done)
+    # record (maxtilt, outcome code) at each ended attempt: 0 success 1 crash-quad_ground 2 payload_ground 3 other crash 4 stall 5 time
+    code = jnp.where(succ, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5)))))
+    rec = (rec[0] + jnp.sum(ended), )
+    o = jnp.where(ended, code, -1)
+    mt = jnp.where(ended, maxtilt, -1.0)
+    open_ = (open_ & ~ended) | start
+    maxtilt = jnp.where(start | ended, 0.0, maxtilt)
+    return (out, open_, maxtilt, rec), (o, mt, jnp.where(over[:, None], geo, jnp.nan))
+st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), E))
+c = (st, jnp.zeros(E, bool), jnp.zeros(E), (jnp.zeros(()),))
+_, (o, mt, geo) = jax.jit(lambda c, k: jax.lax.scan(one, c, k))(c, jax.random.split(jax.random.PRNGKey(1), T))
+o, mt = np.asarray(o).ravel(), np.asarray(mt).ravel(); sel = o >= 0; o, mt = o[sel], mt[sel]
+names = ["pass", "quad_ground", "payload_ground", "other crash", "stall", "time"]
+print(pol, "straight" if straight else "standard", "attempts", len(o))
+for k, n in enumerate(names):
+    s = o == k
+    if s.sum(): print(f"  {n:15s} {s.mean()*100:5.1f} %  max tilt p10/p50/p90 {np.percentile(mt[s],[10,50,90]).round(0)}  share > 90 deg {np.mean(mt[s]>90):.2f}")
+geo = np.asarray(geo).reshape(-1, 5)
+geo = geo[np.isfinite(geo[:, 0])]
+if len(geo):
+    q = lambda x: "/".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))  # noqa: E731
+    print(f"  at the turn-over (first step past 90 deg, {len(geo)} attempts), p10/p50/p90: horizontal distance to the gate "
+          f"{q(geo[:, 0])} m, gate above the quadrotor {q(geo[:, 1])} m, height {q(geo[:, 2])} m, v_z {q(geo[:, 3])} m/s, "
+          f"speed {q(geo[:, 4])} m/s")
