@@ -2,9 +2,10 @@
 where seeds start (tilt), how far before the gate, the payload at the gate, and whether the
 recorded open-loop commands, flown from the seed through the env's own step, pass the gate.
 
-    .venv/bin/python experiments/inverted/roll_stats.py [N] [--wide]
+    .venv/bin/python experiments/inverted/roll_stats.py [N] [--wide] [--late]
 
-``--wide``: the variant whose flight before the roll is not level and still (``WIDE``).
+``--wide``: the variant whose flight before the roll is not level and still (``WIDE``);
+``--late``: the roll ends at the gate (``LATE``).
 """
 
 import sys
@@ -23,11 +24,12 @@ from aster_jax.env import traversal  # noqa: E402
 
 
 WIDE = dict(tilt0_deg=30.0, cable0_deg=30.0, swing0=2.0, pre_rate=0.3, pre_thrust=0.3)
+LATE = dict(n_post=(0, 2), thrust=(0.3, 0.9))  # screen.py's rolllate60
 
 
-def main(n: int, wide: bool = False):
+def main(n: int, wide: bool = False, late: bool = False):
     cfg = EnvConfig()
-    env = plugins.RollSeedEnv(cfg, **(WIDE if wide else {}))
+    env = plugins.RollSeedEnv(cfg, **(WIDE if wide else {}), **(LATE if late else {}))
 
     def one(k):
         k_p, k_f, k_i = jax.random.split(k, 3)
@@ -49,20 +51,23 @@ def main(n: int, wide: bool = False):
             sys1 = jax.tree.map(lambda x, y: jnp.where(keep, x, y), sys1, sys)
             return (sys1, passed | (ok & keep)), None
         (_, passed), _ = jax.lax.scan(body2, (s_i, jnp.zeros((), bool)), jnp.arange(env.N))
-        return dict(feasible=f["feasible"], tilt_seed=tilt[i], lead=f["t_end"] - i, zlB=zlB,
+        i90 = jnp.argmax(tilt > 90.0)  # the flight's first step past 90 deg of tilt
+        turn_dist = jnp.linalg.norm(f["states"].x_q[i90, :2] - f["gate_pos"][:2])
+        return dict(turn_dist=turn_dist, feasible=f["feasible"], tilt_seed=tilt[i], lead=f["t_end"] - i, zlB=zlB,
                     speed=jnp.linalg.norm(s_end.v_q), gate_z=f["gate_pos"][2], roll_steps=f["rolled_at"] - f["n_pre"],
                     taut=s_end.taut, passed=passed)
 
     out = {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(0), n)).items()}
     f = out["feasible"]
     p = lambda k: "/".join(f"{v:.0f}" for v in np.percentile(out[k][f], [10, 50, 90]))  # noqa: E731
-    print(f"roll seeds{' (wide)' if wide else ''}, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
+    print(f"roll seeds{' (wide)' if wide else ''}{' (late)' if late else ''}, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
           f"share < 90 deg {np.mean(out['tilt_seed'][f] < 90):.2f}; steps before the gate {p('lead')}; "
-          f"roll steps {p('roll_steps')}; gate speed {np.percentile(out['speed'][f], [10, 50, 90]).round(1)} m/s; "
+          f"roll steps {p('roll_steps')}; turn-over (90 deg) {np.percentile(out['turn_dist'][f], [10, 50, 90]).round(2)} m "
+          f"before the gate (horizontal); gate speed {np.percentile(out['speed'][f], [10, 50, 90]).round(1)} m/s; "
           f"gate height {np.percentile(out['gate_z'][f], [10, 50, 90]).round(2)} m; payload below the rotor plane at the gate "
           f"{np.mean(out['zlB'][f] < 0):.2f}, cable taut {np.mean(out['taut'][f]):.2f}; open-loop replay passes {np.mean(out['passed'][f]):.3f}")
 
 
 if __name__ == "__main__":
-    args = [a for a in sys.argv[1:] if a != "--wide"]
-    main(int(args[0]) if args else 2000, "--wide" in sys.argv)
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    main(int(args[0]) if args else 2000, "--wide" in sys.argv, "--late" in sys.argv)

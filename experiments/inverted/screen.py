@@ -71,6 +71,10 @@ ARMS = {
     # ~29 % of the resets, rollseed30's dose)
     "rollwide60": ([], lambda cfg: plugins.RollSeedEnv(cfg, share=0.6, tilt0_deg=30.0, cable0_deg=30.0, swing0=2.0,
                                                        pre_rate=0.3, pre_thrust=0.3)),
+    # the timing (attempt_tilt.py: from-scratch policies turn over 1.6-1.8 m before the gate, the
+    # shipped policy 0.58 m): roll seeds whose roll ends AT the gate (0-2 steps of coasting), the
+    # roll begun with more thrust, at rollseed60's dose
+    "rolllate60": ([], lambda cfg: plugins.RollSeedEnv(cfg, share=0.6, n_post=(0, 2), thrust=(0.3, 0.9))),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
