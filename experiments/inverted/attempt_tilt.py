@@ -25,7 +25,7 @@ env = (attempts.StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_confi
 nets = make_networks(sp.policy.network); params = sp.policy.params
 E, T = 512, 1500
 def one(c, key):
-    st, open_, maxtilt, rec = c
+    st, open_, maxtilt = c
     s0 = st.pipeline_state
     was_over = maxtilt > 90.0
     dp = nets.dist_params(params, st.obs)
@@ -44,14 +44,13 @@ def one(c, key):
     succ = open_ & passed & cur_inv; ended = succ | (open_ & done)
     # record (maxtilt, outcome code) at each ended attempt: 0 success 1 crash-quad_ground 2 payload_ground 3 other crash 4 stall 5 time
     code = jnp.where(succ, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5)))))
-    rec = (rec[0] + jnp.sum(ended), )
     o = jnp.where(ended, code, -1)
     mt = jnp.where(ended, maxtilt, -1.0)
     open_ = (open_ & ~ended) | start
     maxtilt = jnp.where(start | ended, 0.0, maxtilt)
-    return (out, open_, maxtilt, rec), (o, mt, jnp.where(over[:, None], geo, jnp.nan))
+    return (out, open_, maxtilt), (o, mt, jnp.where(over[:, None], geo, jnp.nan))
 st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), E))
-c = (st, jnp.zeros(E, bool), jnp.zeros(E), (jnp.zeros(()),))
+c = (st, jnp.zeros(E, bool), jnp.zeros(E))
 _, (o, mt, geo) = jax.jit(lambda c, k: jax.lax.scan(one, c, k))(c, jax.random.split(jax.random.PRNGKey(1), T))
 o, mt = np.asarray(o).ravel(), np.asarray(mt).ravel(); sel = o >= 0; o, mt = o[sel], mt[sel]
 names = ["pass", "quad_ground", "payload_ground", "other crash", "stall", "time"]

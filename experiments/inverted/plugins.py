@@ -9,8 +9,9 @@ import jax.numpy as jnp
 from aster_jax import so3
 import math
 
-from aster_jax.env import AsterEnv, observe, plane_crossed
-from aster_jax.sampler import is_inverted
+from aster_jax import dynamics as dyn
+from aster_jax.env import AsterEnv, attitude_error, observe, plane_crossed
+from aster_jax.sampler import is_inverted, waypoint_rot
 
 
 class LoopTopEnv(AsterEnv):
@@ -189,8 +190,6 @@ class RollSeedEnv(AsterEnv):
 
     def roll_flight(self, key, params):
         """One candidate: ``dict(states (N+1,), actions (N,), t_end, gate_pos, gate_rot, feasible)``."""
-        from aster_jax import dynamics as dyn
-        from aster_jax.sampler import waypoint_rot
         ks = jax.random.split(key, 9)
         u = lambda k, lo, hi: jax.random.uniform(k, (), minval=lo, maxval=hi)  # noqa: E731
         r = self.cfg.sampler.region_xy - 1.0
@@ -245,7 +244,7 @@ class RollSeedEnv(AsterEnv):
         upto = jnp.arange(self.N + 1) <= t_end
         inside = jnp.all(jnp.where(upto[:, None], (states.x_q > lo + 0.05) & (states.x_q < hi - 0.05)
                                    & (states.x_l > lo + 0.05) & (states.x_l < hi - 0.05), True))
-        feasible = (rolled_at >= 0) & (attitude_error_deg(R, gate_rot) < 20.0) & inside \
+        feasible = (rolled_at >= 0) & (jnp.degrees(attitude_error(R, gate_rot)) < 20.0) & inside \
             & (gate_pos[2] > 0.5) & (gate_pos[2] < 3.2) & jnp.all(jnp.abs(gate_pos[:2]) < self.cfg.sampler.region_xy) \
             & (jnp.dot(end.v_q, gate_rot[:, 0]) > 0.5) & (t_end - self.min_lead >= 0) \
             & jnp.all(jnp.isfinite(states.x_q))
@@ -258,7 +257,6 @@ class RollSeedEnv(AsterEnv):
         f = self.roll_flight(k_f, params)
         i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - self.min_lead, 0) + 1)
         sys = jax.tree.map(lambda a: a[i], f["states"])
-        from aster_jax import dynamics as dyn
         a_prev = jnp.where(i > 0, f["actions"][jnp.maximum(i - 1, 0)], dyn.hover_action(params))
         return sys, a_prev, f["gate_pos"], f["gate_rot"], f["feasible"], i
 
@@ -270,11 +268,6 @@ class RollSeedEnv(AsterEnv):
         use = (jax.random.uniform(k_use) < self.share) & ok
         roll = (sys, a_prev, jnp.stack([p1, p2]), jnp.stack([r1, r2]), jnp.ones((), bool))
         return jax.tree.map(lambda a, b: jnp.where(use, a, b), roll, base)
-
-
-def attitude_error_deg(rot_B, wp_rot):
-    from aster_jax.env import attitude_error
-    return jnp.degrees(attitude_error(rot_B, wp_rot))
 
 
 class StraightTransitionEnv(AsterEnv):
@@ -291,7 +284,6 @@ class StraightTransitionEnv(AsterEnv):
         self.dist, self.cone = tuple(dist), math.radians(cone_deg)
 
     def _straighten(self, key, prev_pos, prev_rot, pos, rot):
-        from aster_jax.sampler import waypoint_rot
         k1, k2, k3 = jax.random.split(key, 3)
         ang = jnp.arctan2(prev_rot[1, 0], prev_rot[0, 0]) + jax.random.uniform(k1, (), minval=-self.cone, maxval=self.cone)
         d = jax.random.uniform(k2, (), minval=self.dist[0], maxval=self.dist[1])
