@@ -25,7 +25,7 @@ env = (attempts.StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_confi
 nets = make_networks(sp.policy.network); params = sp.policy.params
 E, T = 512, 1500
 def one(c, key):
-    st, open_, maxtilt = c
+    st, open_, maxtilt, age, d0 = c
     s0 = st.pipeline_state
     was_over = maxtilt > 90.0
     dp = nets.dist_params(params, st.obs)
@@ -39,8 +39,11 @@ def one(c, key):
     # where the turn-over happens: the first step of an attempt past 90 deg of tilt
     over = open_ & ~was_over & (maxtilt > 90.0)
     dx = s0.wp_pos[:, 0] - s0.sys.x_q
+    vh = s0.sys.v_q[:, :2]
+    cosb = jnp.sum(vh * dx[:, :2], -1) / jnp.maximum(jnp.linalg.norm(vh, axis=-1) * jnp.linalg.norm(dx[:, :2], axis=-1), 1e-6)
     geo = jnp.stack([jnp.linalg.norm(dx[:, :2], axis=-1), dx[:, 2], s0.sys.x_q[:, 2], s0.sys.v_q[:, 2],
-                     jnp.linalg.norm(s0.sys.v_q, axis=-1)], -1)
+                     jnp.linalg.norm(s0.sys.v_q, axis=-1), age * 0.01, d0,
+                     jnp.degrees(jnp.arccos(jnp.clip(cosb, -1, 1)))], -1)
     succ = open_ & passed & cur_inv; ended = succ | (open_ & done)
     # record (maxtilt, outcome code) at each ended attempt: 0 success 1 crash-quad_ground 2 payload_ground 3 other crash 4 stall 5 time
     code = jnp.where(succ, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5)))))
@@ -48,9 +51,13 @@ def one(c, key):
     mt = jnp.where(ended, maxtilt, -1.0)
     open_ = (open_ & ~ended) | start
     maxtilt = jnp.where(start | ended, 0.0, maxtilt)
-    return (out, open_, maxtilt), (o, mt, jnp.where(over[:, None], geo, jnp.nan))
+    # steps since the attempt began (the upright gate passed) and the horizontal distance then
+    d_new = jnp.linalg.norm(out.pipeline_state.wp_pos[:, 0, :2] - out.pipeline_state.sys.x_q[:, :2], axis=-1)
+    age = jnp.where(start, 0.0, age + 1.0)
+    d0 = jnp.where(start, d_new, d0)
+    return (out, open_, maxtilt, age, d0), (o, mt, jnp.where(over[:, None], geo, jnp.nan))
 st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), E))
-c = (st, jnp.zeros(E, bool), jnp.zeros(E))
+c = (st, jnp.zeros(E, bool), jnp.zeros(E), jnp.zeros(E), jnp.zeros(E))
 _, (o, mt, geo) = jax.jit(lambda c, k: jax.lax.scan(one, c, k))(c, jax.random.split(jax.random.PRNGKey(1), T))
 o, mt = np.asarray(o).ravel(), np.asarray(mt).ravel(); sel = o >= 0; o, mt = o[sel], mt[sel]
 names = ["pass", "quad_ground", "payload_ground", "other crash", "stall", "time"]
@@ -58,10 +65,11 @@ print(pol, "straight" if straight else "standard", "attempts", len(o))
 for k, n in enumerate(names):
     s = o == k
     if s.sum(): print(f"  {n:15s} {s.mean()*100:5.1f} %  max tilt p10/p50/p90 {np.percentile(mt[s],[10,50,90]).round(0)}  share > 90 deg {np.mean(mt[s]>90):.2f}")
-geo = np.asarray(geo).reshape(-1, 5)
+geo = np.asarray(geo).reshape(-1, 8)
 geo = geo[np.isfinite(geo[:, 0])]
 if len(geo):
     q = lambda x: "/".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))  # noqa: E731
     print(f"  at the turn-over (first step past 90 deg, {len(geo)} attempts), p10/p50/p90: horizontal distance to the gate "
           f"{q(geo[:, 0])} m, gate above the quadrotor {q(geo[:, 1])} m, height {q(geo[:, 2])} m, v_z {q(geo[:, 3])} m/s, "
-          f"speed {q(geo[:, 4])} m/s")
+          f"speed {q(geo[:, 4])} m/s, time since the upright gate {q(geo[:, 5])} s, horizontal distance then "
+          f"{q(geo[:, 6])} m, gate bearing from the velocity {q(geo[:, 7])} deg")

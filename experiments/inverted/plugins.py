@@ -222,11 +222,12 @@ class RollSeedEnv(AsterEnv):
                 jax.random.uniform(jax.random.fold_in(kw[5], 1), (3,), minval=-self.pre_rate, maxval=self.pre_rate)])
         roll_a = jnp.array([thr, sign, pitch, 0.0])
         coast_a = jnp.array([thr, 0.0, 0.0, 0.0])
+        ctx = self.pre_context(jax.random.fold_in(key, 0x7A11))
 
         def body(carry, t):
             sys, rolled_at = carry
             rolled = rolled_at >= 0
-            a = jnp.where(t < n_pre, hover, jnp.where(rolled, coast_a, roll_a))
+            a = jnp.where(t < n_pre, self.pre_action(params, sys, hover, ctx), jnp.where(rolled, coast_a, roll_a))
             sys1 = dyn.step(params, sys, a)
             now = (t >= n_pre) & ~rolled & (so3.quat_to_rot(sys1.quat)[2, 2] < math.cos(math.radians(160.0)))
             return (sys1, jnp.where(now, t + 1, rolled_at)), (sys1, a)
@@ -251,6 +252,14 @@ class RollSeedEnv(AsterEnv):
         return dict(states=states, actions=acts, t_end=t_end, gate_pos=gate_pos, gate_rot=gate_rot,
                     feasible=feasible, rolled_at=rolled_at, n_pre=n_pre)
 
+    def pre_context(self, key):
+        """Random parameters of the flight before the roll (none: it holds ``hover``)."""
+        return None
+
+    def pre_action(self, params, sys, hover, ctx):
+        """The action of a step before the roll: the (possibly perturbed) hover command."""
+        return hover
+
     def roll_seed(self, key, params):
         """``(sys, prev_action, gate_pos, gate_rot, feasible, index)``: a seed on a candidate."""
         k_f, k_i = jax.random.split(key)
@@ -268,6 +277,57 @@ class RollSeedEnv(AsterEnv):
         use = (jax.random.uniform(k_use) < self.share) & ok
         roll = (sys, a_prev, jnp.stack([p1, p2]), jnp.stack([r1, r2]), jnp.ones((), bool))
         return jax.tree.map(lambda a, b: jnp.where(use, a, b), roll, base)
+
+
+class TurnRollSeedEnv(RollSeedEnv):
+    """Roll seeds with the transition's geometry. A from-scratch policy turns over 0.26-0.5 s
+    after the upright gate (median), with the inverted gate 72-115 deg off its velocity, and
+    falls; the shipped policy first turns until the gate lies 18 deg off its velocity and rolls
+    0.75 s after the upright gate (``attempt_tilt.py``). ``RollSeedEnv``'s gate always lies
+    straight ahead of a level start. Here the flight before the roll is a banked turn: for
+    ``n_pre`` steps a simple attitude controller (thrust vector to a horizontal acceleration
+    ``turn_g`` g to the left or right of the velocity plus holding a climb rate ``vz_turn``, the
+    body's x axis along the velocity, the turn rate as feed-forward) turns the flight, then the
+    half-roll and the gate as in ``RollSeedEnv``; the seeds drawn early in the turn see the gate
+    to the side or behind, as after an upright gate."""
+
+    N = 170
+
+    def __init__(self, config=None, track=None, share: float = 0.8, n_pre=(20, 100), turn_g=(0.8, 2.0),
+                 vz_turn=(-0.5, 1.5), **kw):
+        super().__init__(config, track, share=share, n_pre=n_pre, **kw)
+        self.turn_g, self.vz_turn = tuple(turn_g), tuple(vz_turn)
+
+    def pre_context(self, key):
+        k1, k2, k3 = jax.random.split(key, 3)
+        side = jnp.where(jax.random.bernoulli(k1), 1.0, -1.0)
+        return dict(side=side, a_c=jax.random.uniform(k2, (), minval=self.turn_g[0], maxval=self.turn_g[1]),
+                    vz=jax.random.uniform(k3, (), minval=self.vz_turn[0], maxval=self.vz_turn[1]))
+
+    def pre_action(self, params, sys, hover, ctx):
+        return turn_action(params, sys, ctx["side"], ctx["a_c"] * params.g, ctx["vz"])
+
+
+def turn_action(params, sys, side, a_c, vz_des, k_z=2.0, k_att=8.0, k_yaw=4.0):
+    """The action of a banked turn: horizontal acceleration ``a_c`` (m/s^2) to the left
+    (``side`` +1) or right (-1) of the horizontal velocity, the climb rate held at ``vz_des``
+    (gain ``k_z``, 1/s), the thrust axis steered to it (``k_att``, 1/s), the body's x axis to
+    the velocity (``k_yaw``) with the turn rate as feed-forward; rates clipped to omega_max."""
+    R = so3.quat_to_rot(sys.quat)
+    vh = sys.v_q.at[2].set(0.0)
+    speed = jnp.maximum(jnp.linalg.norm(vh), 0.3)
+    h = vh / speed
+    ez = jnp.array([0.0, 0.0, 1.0])
+    n = side * jnp.cross(ez, h)
+    a_des = a_c * n + ez * (k_z * (vz_des - sys.v_q[2]) + params.g)
+    f_des = (params.m_q + params.m_l) * a_des
+    z_des = f_des / jnp.linalg.norm(f_des)
+    w_world = k_att * jnp.cross(R[:, 2], z_des) + ez * (side * a_c / speed)
+    w = R.T @ w_world
+    hb = R.T @ h
+    w = w.at[2].add(k_yaw * jnp.arctan2(hb[1], hb[0]))
+    thrust = jnp.clip(jnp.dot(f_des, R[:, 2]), 0.0, params.T_max)
+    return dyn.command_to_action(params, thrust, jnp.clip(w, -params.omega_max, params.omega_max))
 
 
 class StraightTransitionEnv(AsterEnv):

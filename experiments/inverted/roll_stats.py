@@ -2,10 +2,11 @@
 where seeds start (tilt), how far before the gate, the payload at the gate, and whether the
 recorded open-loop commands, flown from the seed through the env's own step, pass the gate.
 
-    .venv/bin/python experiments/inverted/roll_stats.py [N] [--wide] [--late]
+    .venv/bin/python experiments/inverted/roll_stats.py [N] [--wide] [--late] [--turn]
 
 ``--wide``: the variant whose flight before the roll is not level and still (``WIDE``);
-``--late``: the roll ends at the gate (``LATE``).
+``--late``: the roll ends at the gate (``LATE``); ``--turn``: ``plugins.TurnRollSeedEnv``
+(a banked turn before the roll).
 """
 
 import sys
@@ -27,9 +28,9 @@ WIDE = dict(tilt0_deg=30.0, cable0_deg=30.0, swing0=2.0, pre_rate=0.3, pre_thrus
 LATE = dict(n_post=(0, 2), thrust=(0.3, 0.9))  # screen.py's rolllate60
 
 
-def main(n: int, wide: bool = False, late: bool = False):
+def main(n: int, wide: bool = False, late: bool = False, turn: bool = False):
     cfg = EnvConfig()
-    env = plugins.RollSeedEnv(cfg, **(WIDE if wide else {}), **(LATE if late else {}))
+    env = (plugins.TurnRollSeedEnv if turn else plugins.RollSeedEnv)(cfg, **(WIDE if wide else {}), **(LATE if late else {}))
 
     def one(k):
         k_p, k_f, k_i = jax.random.split(k, 3)
@@ -53,16 +54,21 @@ def main(n: int, wide: bool = False, late: bool = False):
         (_, passed), _ = jax.lax.scan(body2, (s_i, jnp.zeros((), bool)), jnp.arange(env.N))
         i90 = jnp.argmax(tilt > 90.0)  # the flight's first step past 90 deg of tilt
         turn_dist = jnp.linalg.norm(f["states"].x_q[i90, :2] - f["gate_pos"][:2])
-        return dict(turn_dist=turn_dist, feasible=f["feasible"], tilt_seed=tilt[i], lead=f["t_end"] - i, zlB=zlB,
+        dxy = f["gate_pos"][:2] - s_i.x_q[:2]
+        vxy = s_i.v_q[:2]
+        cosb = jnp.dot(dxy, vxy) / jnp.maximum(jnp.linalg.norm(dxy) * jnp.linalg.norm(vxy), 1e-6)
+        return dict(turn_dist=turn_dist, seed_dist=jnp.linalg.norm(dxy), bearing=jnp.degrees(jnp.arccos(jnp.clip(cosb, -1, 1))), feasible=f["feasible"], tilt_seed=tilt[i], lead=f["t_end"] - i, zlB=zlB,
                     speed=jnp.linalg.norm(s_end.v_q), gate_z=f["gate_pos"][2], roll_steps=f["rolled_at"] - f["n_pre"],
                     taut=s_end.taut, passed=passed)
 
     out = {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(0), n)).items()}
     f = out["feasible"]
     p = lambda k: "/".join(f"{v:.0f}" for v in np.percentile(out[k][f], [10, 50, 90]))  # noqa: E731
-    print(f"roll seeds{' (wide)' if wide else ''}{' (late)' if late else ''}, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
+    print(f"roll seeds{' (wide)' if wide else ''}{' (late)' if late else ''}{' (turn)' if turn else ''}, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
           f"share < 90 deg {np.mean(out['tilt_seed'][f] < 90):.2f}; steps before the gate {p('lead')}; "
-          f"roll steps {p('roll_steps')}; turn-over (90 deg) {np.percentile(out['turn_dist'][f], [10, 50, 90]).round(2)} m "
+          f"roll steps {p('roll_steps')}; at the seed: horizontal distance to the gate "
+          f"{np.percentile(out['seed_dist'][f], [10, 50, 90]).round(2)} m, gate bearing from the velocity {p('bearing')} deg; "
+          f"turn-over (90 deg) {np.percentile(out['turn_dist'][f], [10, 50, 90]).round(2)} m "
           f"before the gate (horizontal); gate speed {np.percentile(out['speed'][f], [10, 50, 90]).round(1)} m/s; "
           f"gate height {np.percentile(out['gate_z'][f], [10, 50, 90]).round(2)} m; payload below the rotor plane at the gate "
           f"{np.mean(out['zlB'][f] < 0):.2f}, cable taut {np.mean(out['taut'][f]):.2f}; open-loop replay passes {np.mean(out['passed'][f]):.3f}")
@@ -70,4 +76,4 @@ def main(n: int, wide: bool = False, late: bool = False):
 
 if __name__ == "__main__":
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
-    main(int(args[0]) if args else 2000, "--wide" in sys.argv, "--late" in sys.argv)
+    main(int(args[0]) if args else 2000, "--wide" in sys.argv, "--late" in sys.argv, "--turn" in sys.argv)

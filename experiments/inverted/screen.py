@@ -75,6 +75,11 @@ ARMS = {
     # shipped policy 0.58 m): roll seeds whose roll ends AT the gate (0-2 steps of coasting), the
     # roll begun with more thrust, at rollseed60's dose
     "rolllate60": ([], lambda cfg: plugins.RollSeedEnv(cfg, share=0.6, n_post=(0, 2), thrust=(0.3, 0.9))),
+    # the transition's geometry (attempt_tilt.py: from-scratch policies roll 0.26-0.5 s after the
+    # upright gate with the inverted gate 72-115 deg off their velocity; the shipped policy turns
+    # first, to 18 deg, and rolls at 0.75 s): roll seeds after a banked turn (plugins.TurnRollSeedEnv;
+    # roll_stats.py --turn: 53 % feasible, so share 0.8 gives ~42 % of the resets)
+    "turnroll80": ([], lambda cfg: plugins.TurnRollSeedEnv(cfg, share=0.8)),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
