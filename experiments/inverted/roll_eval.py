@@ -4,7 +4,9 @@ as in training) for ``--steps`` steps; a success is the seed's inverted gate pas
 where the seed starts: upright (tilt < 90 deg: the roll still to be begun or half done) or
 past 90 deg; the open-loop commands of the seed pass 100 % (``roll_stats.py``).
 
-    .venv/bin/python experiments/inverted/roll_eval.py RUN_OR_POLICY [--envs 2048] [--steps 80]
+    .venv/bin/python experiments/inverted/roll_eval.py RUN_OR_POLICY [--envs 2048] [--steps N] [--turn]
+
+``--turn``: the seeds of ``plugins.TurnRollSeedEnv`` (a banked turn before the roll).
 """
 
 import argparse
@@ -32,10 +34,14 @@ class RollOnlyEnv(plugins.RollSeedEnv):
         return sys_, a_prev, jnp.stack([p1, p2]), jnp.stack([r1, r2]), ok
 
 
-def measure(policy, envs=2048, steps=80, stochastic=False, seed=0):
+class TurnRollOnlyEnv(RollOnlyEnv, plugins.TurnRollSeedEnv):
+    """``RollOnlyEnv`` on the seeds of ``plugins.TurnRollSeedEnv``."""
+
+
+def measure(policy, envs=2048, steps=80, stochastic=False, seed=0, turn=False):
     sp = rundir.open_policy(policy)
     cfg = sp.env_config
-    env = RollOnlyEnv(cfg)
+    env = (TurnRollOnlyEnv if turn else RollOnlyEnv)(cfg)
     nets = make_networks(sp.policy.network)
     params = sp.policy.params
     state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), envs))
@@ -56,7 +62,7 @@ def measure(policy, envs=2048, steps=80, stochastic=False, seed=0):
     up = ok & (tilt < 90.0)
     dn = ok & (tilt >= 90.0)
     f = lambda m: float(jnp.sum(passed & m) / jnp.maximum(jnp.sum(m), 1))  # noqa: E731
-    return {"policy": str(policy), "stochastic": stochastic, "feasible_seeds": int(jnp.sum(ok)),
+    return {"policy": str(policy), "turn": turn, "stochastic": stochastic, "feasible_seeds": int(jnp.sum(ok)),
             "passed": f(ok), "passed_from_upright": f(up), "upright_seeds": int(jnp.sum(up)),
             "passed_from_past_90deg": f(dn), "past_90deg_seeds": int(jnp.sum(dn))}
 
@@ -65,11 +71,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("policy", nargs="+")
     ap.add_argument("--envs", type=int, default=2048)
-    ap.add_argument("--steps", type=int, default=80)
+    ap.add_argument("--steps", type=int, default=None, help="steps flown (default 80, with --turn 150)")
     ap.add_argument("--stochastic", action="store_true")
+    ap.add_argument("--turn", action="store_true", help="the seeds of plugins.TurnRollSeedEnv")
     a = ap.parse_args(argv)
     for p in a.policy:
-        print(json.dumps(measure(p, a.envs, a.steps, a.stochastic)), flush=True)
+        print(json.dumps(measure(p, a.envs, a.steps or (150 if a.turn else 80), a.stochastic, turn=a.turn)), flush=True)
 
 
 if __name__ == "__main__":
