@@ -17,6 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import plugins  # noqa: E402
+import reveal  # noqa: E402
 import rslhead  # noqa: E402
 
 from aster_jax import config as C  # noqa: E402
@@ -80,6 +81,11 @@ ARMS = {
     # first, to 18 deg, and rolls at 0.75 s): roll seeds after a banked turn (plugins.TurnRollSeedEnv;
     # roll_stats.py --turn: 53 % feasible, so share 0.8 gives ~42 % of the resets)
     "turnroll80": ([], lambda cfg: plugins.TurnRollSeedEnv(cfg, share=0.8)),
+    # the same finding read as an observation problem: the policies follow the current waypoint's
+    # attitude as soon as they see it. An inverted waypoint shown as the upright one of the same
+    # heading while farther than 1.5 m and the body upright (reveal.py; the test and the reward
+    # unchanged). Score with reveal.py eval.
+    "reveal15": ([], lambda cfg: (reveal.install(cfg.obs, 1.5), AsterEnv(cfg))[1]),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
