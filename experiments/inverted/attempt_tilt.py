@@ -3,9 +3,11 @@ inverted one next; ``attempts.py``) flown with the policy's stochastic actions i
 env, classified by its end (pass, the quadrotor or the payload on the floor, another crash,
 stall, time) with the largest tilt reached during it: whether the policy tried to turn over.
 
-    .venv/bin/python experiments/inverted/attempt_tilt.py RUN_OR_POLICY [--straight]
+    .venv/bin/python experiments/inverted/attempt_tilt.py RUN_OR_POLICY [--straight] [--reveal D]
 
-``--straight``: the transitions of ``plugins.StraightTransitionEnv``. 512 envs x 1500 steps.
+``--straight``: the transitions of ``plugins.StraightTransitionEnv``; ``--reveal D``: the
+policy sees the observation of ``reveal.py`` (as trained by the ``reveal`` arms). 512 envs x
+1500 steps.
 """
 import sys
 from pathlib import Path
@@ -15,14 +17,15 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import attempts, plugins
-from aster_jax import rundir, so3
-from aster_jax.networks import make_networks
+import attempts, plugins, reveal
+from aster_jax import networks, rundir, so3
 pol = sys.argv[1]
 straight = "--straight" in sys.argv[2:]
 sp = rundir.open_policy(pol)
+if "--reveal" in sys.argv[2:]:
+    reveal.install(sp.env_config.obs, float(sys.argv[sys.argv.index("--reveal") + 1]))
 env = (attempts.StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_config, p_retry=0.0)
-nets = make_networks(sp.policy.network); params = sp.policy.params
+nets = networks.make_networks(sp.policy.network); params = sp.policy.params
 E, T = 512, 1500
 def one(c, key):
     st, open_, maxtilt, age, d0 = c

@@ -15,6 +15,7 @@ inside the networks (``install``): training, the periodic validation and ``aster
 all fly it, and an exported policy would need it as its first layer.
 
     .venv/bin/python experiments/inverted/reveal.py eval RUN [--reveal-d 1.5] [aster-jax eval options]
+    .venv/bin/python experiments/inverted/reveal.py check   # the transform against a hand calculation
 """
 
 import json
@@ -79,8 +80,35 @@ def install(obs_cfg: ObservationConfig, d: float = DEFAULT_D) -> None:
     ppo.make_networks = make_networks
 
 
+def check() -> float:
+    """The largest difference between the transform of an observation with an inverted
+    waypoint and the observation computed with the upright waypoint of the same heading
+    (hidden cases) or the observation itself (shown cases), over both observation frames."""
+    from aster_jax import dynamics as dyn, env as E, so3
+    from aster_jax.config import EnvConfig
+    from aster_jax.sampler import waypoint_rot
+
+    worst = 0.0
+    for frame in ("world", "heading"):
+        cfg = EnvConfig(obs=ObservationConfig(frame=frame))
+        p, f = cfg.dynamics_params(), reveal_fn(ObservationConfig(frame=frame), 1.5)
+        for yaw, tilt, far in [(0.7, 0.3, True), (-2.0, 0.2, True), (0.7, 2.8, True), (0.7, 0.3, False)]:
+            s = dyn.make_state(p, jnp.array([0.0, 0.0, 2.0]), quat=so3.rot_to_quat(so3.rot_z(0.3) @ so3.rot_x(tilt)))
+            wp = jnp.array([[2.0, 1.0, 2.5] if far else [0.8, 0.3, 2.5], [3.0, 3.0, 2.0]])
+            nxt = waypoint_rot(0.0, False)
+            o_inv = E.observe_system(cfg, s, wp, jnp.stack([waypoint_rot(yaw, True), nxt]), jnp.zeros(4))
+            o_up = E.observe_system(cfg, s, wp, jnp.stack([waypoint_rot(yaw, False), nxt]), jnp.zeros(4))
+            want = o_up if far and tilt < 1.5 else o_inv
+            worst = max(worst, float(jnp.max(jnp.abs(f(o_inv) - want))))
+    return worst
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["check"]:
+        worst = check()
+        print(f"reveal_fn against the upright waypoint's observation: largest difference {worst:.2e}")
+        return 0 if worst < 1e-5 else 1
     if len(argv) < 2 or argv[0] != "eval":
         print("usage: reveal.py eval RUN [aster-jax eval options]", file=sys.stderr)
         return 2

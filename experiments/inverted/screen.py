@@ -86,6 +86,10 @@ ARMS = {
     # heading while farther than 1.5 m and the body upright (reveal.py; the test and the reward
     # unchanged). Score with reveal.py eval.
     "reveal15": ([], lambda cfg: (reveal.install(cfg.obs, 1.5), AsterEnv(cfg))[1]),
+    # the two halves together: rollseed60 learned the roll on its seeds but began it at once after
+    # every upright gate; with the gate revealed at 1.5 m the flight meets the roll seeds' situation
+    # (the gate ahead, about a roll's length away) only when it is there
+    "reveal15-rollseed60": ([], lambda cfg: (reveal.install(cfg.obs, 1.5), plugins.RollSeedEnv(cfg, share=0.6))[1]),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
