@@ -279,6 +279,19 @@ class RollSeedEnv(AsterEnv):
         return jax.tree.map(lambda a, b: jnp.where(use, a, b), roll, base)
 
 
+class RollSeedStallCostEnv(RollSeedEnv):
+    """``RollSeedEnv`` with ``StallCostEnv``'s price of a stall (what an immediate crash costs)."""
+
+    def __init__(self, config=None, track=None, gamma: float = 0.995, **kw):
+        super().__init__(config, track, **kw)
+        steps = int(round(self.cfg.episode.waypoint_timeout_s / self.dt))
+        self.extra = float(self.cfg.reward.r_bound * (gamma ** -steps - 1.0))
+
+    def step(self, state, action):
+        out = super().step(state, action)
+        return out.replace(reward=out.reward - self.extra * out.metrics["stalled"])
+
+
 class TurnRollSeedEnv(RollSeedEnv):
     """Roll seeds with the transition's geometry. A from-scratch policy turns over 0.26-0.5 s
     after the upright gate (median), with the inverted gate 72-115 deg off its velocity, and

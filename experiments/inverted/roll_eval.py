@@ -4,7 +4,7 @@ as in training) for ``--steps`` steps; a success is the seed's inverted gate pas
 where the seed starts: upright (tilt < 90 deg: the roll still to be begun or half done) or
 past 90 deg; the open-loop commands of the seed pass 100 % (``roll_stats.py``).
 
-    .venv/bin/python experiments/inverted/roll_eval.py RUN_OR_POLICY [--envs 2048] [--steps N] [--turn]
+    .venv/bin/python experiments/inverted/roll_eval.py RUN_OR_POLICY [--envs 2048] [--steps N] [--turn] [--reveal D]
 
 ``--turn``: the seeds of ``plugins.TurnRollSeedEnv`` (a banked turn before the roll).
 """
@@ -20,8 +20,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import plugins  # noqa: E402
-from aster_jax import rundir, so3  # noqa: E402
-from aster_jax.networks import make_networks  # noqa: E402
+import reveal  # noqa: E402
+from aster_jax import networks, rundir, so3  # noqa: E402
 
 
 class RollOnlyEnv(plugins.RollSeedEnv):
@@ -38,11 +38,13 @@ class TurnRollOnlyEnv(RollOnlyEnv, plugins.TurnRollSeedEnv):
     """``RollOnlyEnv`` on the seeds of ``plugins.TurnRollSeedEnv``."""
 
 
-def measure(policy, envs=2048, steps=80, stochastic=False, seed=0, turn=False):
+def measure(policy, envs=2048, steps=80, stochastic=False, seed=0, turn=False, reveal_d=None):
     sp = rundir.open_policy(policy)
     cfg = sp.env_config
     env = (TurnRollOnlyEnv if turn else RollOnlyEnv)(cfg)
-    nets = make_networks(sp.policy.network)
+    if reveal_d is not None:
+        reveal.install(cfg.obs, reveal_d)
+    nets = networks.make_networks(sp.policy.network)
     params = sp.policy.params
     state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), envs))
     s0 = state.pipeline_state
@@ -74,9 +76,12 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=None, help="steps flown (default 80, with --turn 150)")
     ap.add_argument("--stochastic", action="store_true")
     ap.add_argument("--turn", action="store_true", help="the seeds of plugins.TurnRollSeedEnv")
+    ap.add_argument("--reveal", type=float, default=None, metavar="D",
+                    help="the policy sees reveal.py's observation (the reveal arms)")
     a = ap.parse_args(argv)
     for p in a.policy:
-        print(json.dumps(measure(p, a.envs, a.steps or (150 if a.turn else 80), a.stochastic, turn=a.turn)), flush=True)
+        print(json.dumps(measure(p, a.envs, a.steps or (150 if a.turn else 80), a.stochastic, turn=a.turn,
+                                 reveal_d=a.reveal)), flush=True)
 
 
 if __name__ == "__main__":

@@ -90,6 +90,10 @@ ARMS = {
     # every upright gate; with the gate revealed at 1.5 m the flight meets the roll seeds' situation
     # (the gate ahead, about a roll's length away) only when it is there
     "reveal15-rollseed60": ([], lambda cfg: (reveal.install(cfg.obs, 1.5), plugins.RollSeedEnv(cfg, share=0.6))[1]),
+    # reveal15-rollseed60-s1 waited in front of the inverted gates (65 % of its attempts stalled):
+    # the same with a stall priced as an immediate crash (plugins.StallCostEnv's price)
+    "reveal15-rollseed60-stallcost": ([], lambda cfg: (reveal.install(cfg.obs, 1.5),
+                                                       plugins.RollSeedStallCostEnv(cfg, share=0.6))[1]),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
