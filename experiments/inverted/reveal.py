@@ -14,11 +14,12 @@ multiplies from the left). The transform is a pure function of the observation, 
 inside the networks (``install``): training, the periodic validation and ``aster-jax eval``
 all fly it, and an exported policy would need it as its first layer.
 
-    .venv/bin/python experiments/inverted/reveal.py eval RUN [--reveal-d 1.5] [aster-jax eval options]
+    .venv/bin/python experiments/inverted/reveal.py eval RUN [--reveal-d 1.5] [--reveal-cone DEG] [aster-jax eval options]
     .venv/bin/python experiments/inverted/reveal.py check   # the transform against a hand calculation
 """
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -31,11 +32,13 @@ from aster_jax.config import ObservationConfig
 DEFAULT_D = 1.5  # m
 
 
-def reveal_fn(obs_cfg: ObservationConfig, d: float = DEFAULT_D):
+def reveal_fn(obs_cfg: ObservationConfig, d: float = DEFAULT_D, cone_deg=None):
     """``obs (..., n) -> obs``: an inverted current waypoint shown upright while farther than
-    ``d`` (3-D distance) and the body upright."""
+    ``d`` (3-D distance) and the body upright; with ``cone_deg``, also while the waypoint lies
+    more than ``cone_deg`` (horizontally) off the quadrotor's horizontal velocity."""
     i_dx, i_rbt, i_rt = ob.index(obs_cfg, "dx_q1"), ob.index(obs_cfg, "R_B^T"), ob.index(obs_cfg, "R_T^W")
-    k_q = jnp.asarray(obs_cfg.k_q, jnp.float32)
+    i_v = ob.index(obs_cfg, "v_q")
+    k_q, k_v = jnp.asarray(obs_cfg.k_q, jnp.float32), jnp.asarray(obs_cfg.k_v, jnp.float32)
     rows = jnp.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -1.0], jnp.float32)  # rot_x(pi) @ R
     cols = jnp.array([1.0, -1.0, -1.0] * 3, jnp.float32)  # R @ rot_x(pi)
 
@@ -45,7 +48,12 @@ def reveal_fn(obs_cfg: ObservationConfig, d: float = DEFAULT_D):
         inverted = rt[..., 8] < 0.0
         # z_B . z_W = [R_T^W R_B^T]_22 = R_T^W[2, :] . R_B^T[:, 2] (turning about z_W leaves it)
         upright_body = jnp.sum(rt[..., 6:9] * rbt[..., 2:9:3], axis=-1) > 0.0
-        hide = (inverted & upright_body & (dist > d))[..., None]
+        far = dist > d
+        if cone_deg is not None:  # the heading frame turns both vectors about z_W alike
+            dxy, vxy = obs[..., i_dx:i_dx + 2] * k_q[:2], obs[..., i_v:i_v + 2] * k_v[:2]
+            cosb = jnp.sum(dxy * vxy, -1) / jnp.maximum(jnp.linalg.norm(dxy, axis=-1) * jnp.linalg.norm(vxy, axis=-1), 1e-6)
+            far = far | (cosb < math.cos(math.radians(cone_deg)))
+        hide = (inverted & upright_body & far)[..., None]
         obs = obs.at[..., i_rbt:i_rbt + 9].set(jnp.where(hide, rbt * rows, rbt))
         return obs.at[..., i_rt:i_rt + 9].set(jnp.where(hide, rt * cols, rt))
 
@@ -73,9 +81,9 @@ def make_networks(config: networks.NetworkConfig) -> RevealNetworks:
 _make_base = networks.make_networks
 
 
-def install(obs_cfg: ObservationConfig, d: float = DEFAULT_D) -> None:
+def install(obs_cfg: ObservationConfig, d: float = DEFAULT_D, cone_deg=None) -> None:
     """Every network built in this process from now on sees the revealed observation."""
-    RevealNetworks.transform = staticmethod(reveal_fn(obs_cfg, d))
+    RevealNetworks.transform = staticmethod(reveal_fn(obs_cfg, d, cone_deg))
     networks.make_networks = make_networks
     ppo.make_networks = make_networks
 
@@ -112,13 +120,15 @@ def main(argv=None) -> int:
     if len(argv) < 2 or argv[0] != "eval":
         print("usage: reveal.py eval RUN [aster-jax eval options]", file=sys.stderr)
         return 2
-    d = DEFAULT_D
-    if "--reveal-d" in argv:
-        i = argv.index("--reveal-d")
-        d = float(argv[i + 1])
-        del argv[i:i + 2]
+    opts = {"--reveal-d": DEFAULT_D, "--reveal-cone": None}
+    for name in opts:
+        if name in argv:
+            i = argv.index(name)
+            opts[name] = float(argv[i + 1])
+            del argv[i:i + 2]
     obs = json.loads((Path(argv[1]) / "config.json").read_text())["env"]["obs"]
-    install(ObservationConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in obs.items()}), d)
+    install(ObservationConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in obs.items()}),
+            opts["--reveal-d"], opts["--reveal-cone"])
     from aster_jax import cli
 
     return cli.main(argv)

@@ -94,6 +94,10 @@ ARMS = {
     # the same with a stall priced as an immediate crash (plugins.StallCostEnv's price)
     "reveal15-rollseed60-stallcost": ([], lambda cfg: (reveal.install(cfg.obs, 1.5),
                                                        plugins.RollSeedStallCostEnv(cfg, share=0.6))[1]),
+    # the combination rolled at the reveal with the gate still 53-151 deg off its velocity: the
+    # gate revealed only within 1.5 m AND within 45 deg of the horizontal velocity
+    "reveal15c45-rollseed60-stallcost": ([], lambda cfg: (reveal.install(cfg.obs, 1.5, 45.0),
+                                                          plugins.RollSeedStallCostEnv(cfg, share=0.6))[1]),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
