@@ -3,7 +3,7 @@ inverted one next; ``attempts.py``) flown with the policy's stochastic actions i
 env, classified by its end (pass, the quadrotor or the payload on the floor, another crash,
 stall, time) with the largest tilt reached during it: whether the policy tried to turn over.
 
-    .venv/bin/python experiments/inverted/attempt_tilt.py RUN_OR_POLICY [--straight] [--reveal D]
+    .venv/bin/python experiments/inverted/attempt_tilt.py RUN_OR_POLICY [--straight] [--reveal D [--cone DEG]]
 
 ``--straight``: the transitions of ``plugins.StraightTransitionEnv``; ``--reveal D``: the
 policy sees the observation of ``reveal.py`` (as trained by the ``reveal`` arms). 512 envs x
@@ -23,7 +23,8 @@ pol = sys.argv[1]
 straight = "--straight" in sys.argv[2:]
 sp = rundir.open_policy(pol)
 if "--reveal" in sys.argv[2:]:
-    reveal.install(sp.env_config.obs, float(sys.argv[sys.argv.index("--reveal") + 1]))
+    cone = float(sys.argv[sys.argv.index("--cone") + 1]) if "--cone" in sys.argv else None
+    reveal.install(sp.env_config.obs, float(sys.argv[sys.argv.index("--reveal") + 1]), cone)
 env = (attempts.StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_config, p_retry=0.0)
 nets = networks.make_networks(sp.policy.network); params = sp.policy.params
 E, T = 512, 1500

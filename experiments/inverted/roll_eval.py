@@ -4,7 +4,7 @@ as in training) for ``--steps`` steps; a success is the seed's inverted gate pas
 where the seed starts: upright (tilt < 90 deg: the roll still to be begun or half done) or
 past 90 deg; the open-loop commands of the seed pass 100 % (``roll_stats.py``).
 
-    .venv/bin/python experiments/inverted/roll_eval.py RUN_OR_POLICY [--envs 2048] [--steps N] [--turn] [--reveal D]
+    .venv/bin/python experiments/inverted/roll_eval.py RUN_OR_POLICY [--envs 2048] [--steps N] [--turn] [--reveal D [--cone DEG]]
 
 ``--turn``: the seeds of ``plugins.TurnRollSeedEnv`` (a banked turn before the roll).
 """
@@ -38,12 +38,12 @@ class TurnRollOnlyEnv(RollOnlyEnv, plugins.TurnRollSeedEnv):
     """``RollOnlyEnv`` on the seeds of ``plugins.TurnRollSeedEnv``."""
 
 
-def measure(policy, envs=2048, steps=80, stochastic=False, seed=0, turn=False, reveal_d=None):
+def measure(policy, envs=2048, steps=80, stochastic=False, seed=0, turn=False, reveal_d=None, cone=None):
     sp = rundir.open_policy(policy)
     cfg = sp.env_config
     env = (TurnRollOnlyEnv if turn else RollOnlyEnv)(cfg)
     if reveal_d is not None:
-        reveal.install(cfg.obs, reveal_d)
+        reveal.install(cfg.obs, reveal_d, cone)
     nets = networks.make_networks(sp.policy.network)
     params = sp.policy.params
     state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), envs))
@@ -78,10 +78,11 @@ def main(argv=None):
     ap.add_argument("--turn", action="store_true", help="the seeds of plugins.TurnRollSeedEnv")
     ap.add_argument("--reveal", type=float, default=None, metavar="D",
                     help="the policy sees reveal.py's observation (the reveal arms)")
+    ap.add_argument("--cone", type=float, default=None, metavar="DEG", help="reveal.py's cone (with --reveal)")
     a = ap.parse_args(argv)
     for p in a.policy:
         print(json.dumps(measure(p, a.envs, a.steps or (150 if a.turn else 80), a.stochastic, turn=a.turn,
-                                 reveal_d=a.reveal)), flush=True)
+                                 reveal_d=a.reveal, cone=a.cone)), flush=True)
 
 
 if __name__ == "__main__":
