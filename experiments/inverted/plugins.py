@@ -138,8 +138,8 @@ class StallCostEnv(AsterEnv):
     ``r_bound / gamma^T`` instead, so that waiting until the stall limit is worth what an
     immediate crash is; everything else unchanged."""
 
-    def __init__(self, config=None, track=None, gamma: float = 0.995):
-        super().__init__(config, track)
+    def __init__(self, config=None, track=None, gamma: float = 0.995, **kw):
+        super().__init__(config, track, **kw)  # **kw: a base after it in a combined class
         steps = int(round(self.cfg.episode.waypoint_timeout_s / self.dt))
         self.extra = float(self.cfg.reward.r_bound * (gamma ** -steps - 1.0))
 
@@ -279,17 +279,8 @@ class RollSeedEnv(AsterEnv):
         return jax.tree.map(lambda a, b: jnp.where(use, a, b), roll, base)
 
 
-class RollSeedStallCostEnv(RollSeedEnv):
+class RollSeedStallCostEnv(StallCostEnv, RollSeedEnv):
     """``RollSeedEnv`` with ``StallCostEnv``'s price of a stall (what an immediate crash costs)."""
-
-    def __init__(self, config=None, track=None, gamma: float = 0.995, **kw):
-        super().__init__(config, track, **kw)
-        steps = int(round(self.cfg.episode.waypoint_timeout_s / self.dt))
-        self.extra = float(self.cfg.reward.r_bound * (gamma ** -steps - 1.0))
-
-    def step(self, state, action):
-        out = super().step(state, action)
-        return out.replace(reward=out.reward - self.extra * out.metrics["stalled"])
 
 
 class TurnRollSeedEnv(RollSeedEnv):
