@@ -312,6 +312,10 @@ class TurnRollSeedEnv(RollSeedEnv):
         return turn_action(params, sys, ctx["side"], ctx["a_c"] * params.g, ctx["vz"])
 
 
+class TurnRollSeedStallCostEnv(StallCostEnv, TurnRollSeedEnv):
+    """``TurnRollSeedEnv`` with ``StallCostEnv``'s price of a stall (what an immediate crash costs)."""
+
+
 def turn_action(params, sys, side, a_c, vz_des, k_z=2.0, k_att=8.0, k_yaw=4.0):
     """The action of a banked turn: horizontal acceleration ``a_c`` (m/s^2) to the left
     (``side`` +1) or right (-1) of the horizontal velocity, the climb rate held at ``vz_des``

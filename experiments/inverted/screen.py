@@ -98,6 +98,11 @@ ARMS = {
     # gate revealed only within 1.5 m AND within 45 deg of the horizontal velocity
     "reveal15c45-rollseed60-stallcost": ([], lambda cfg: (reveal.install(cfg.obs, 1.5, 45.0),
                                                           plugins.RollSeedStallCostEnv(cfg, share=0.6))[1]),
+    # the turn before the roll: turnroll80 alone learned no roll (plugins.TurnRollSeedEnv), but the
+    # reveal now keeps the gate hidden during the seeds' banked turn, so the turn-roll seeds meet
+    # the combination's flight where it rolls too early (the gate 53-151 deg off the velocity)
+    "reveal15-turnroll80-stallcost": ([], lambda cfg: (reveal.install(cfg.obs, 1.5),
+                                                       plugins.TurnRollSeedStallCostEnv(cfg, share=0.8))[1]),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
@@ -109,13 +114,16 @@ def main(argv=None) -> int:
     ap.add_argument("arm", choices=sorted(ARMS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)
-    ap.add_argument("--set", dest="extra", action="append", default=[], help="more overrides (a smaller test)")
+    ap.add_argument("--set", dest="extra", action="append", default=[],
+                    help="more overrides (a smaller test; on resume, a longer budget)")
     args = ap.parse_args(argv)
     overrides, make_env = ARMS[args.arm]
     out = Path(args.out)
     if (out / "config.json").exists():
         cfg = train.rundir.read_config(out)
-        result = train.train(None, resume=out, env=make_env(cfg.env))
+        # on resume, --set may change only train.RESUMABLE (e.g. a longer ppo.total_env_steps: no
+        # schedule depends on the budget, so a longer run's first steps are the shorter one's)
+        result = train.train(None, resume=out, overrides=args.extra, env=make_env(cfg.env))
     else:
         cfg = C.apply_overrides(C.preset("default"), BASELINE + overrides + [f"seed={args.seed}"] + args.extra)
         result = train.train(cfg, out, env=make_env(cfg.env))
