@@ -2,7 +2,7 @@
 meets an inverted gate right after passing an upright one (issue 35, hypotheses 4 and 5).
 
     .venv/bin/python experiments/inverted/attempts.py RUN [--envs 512] [--steps 3000]
-        [--p-retry 0.5] [--deterministic] [--std 0.6 ...] [--straight]
+        [--p-retry 0.5] [--deterministic] [--std 0.6 ...] [--straight] [--reveal D [--reveal-cone DEG]]
 
 An *attempt* starts at the step an upright gate is passed whose successor is inverted, and
 ends at the first of: the inverted gate passed (success), a crash, the stall limit, the time
@@ -12,6 +12,7 @@ outcome per outcome, and the attempts per 1000 env-steps. ``--p-retry`` flies
 retry arm would see at its first iteration. ``--std S`` flies the policy's mean with a fixed
 pre-tanh std S (state-independent) instead of its own: how much exploration noise a policy's
 inverted pass tolerates. ``own_std_mean`` is the policy's own std, averaged over the steps.
+``--reveal D``: the policy sees ``reveal.py``'s observation (as the ``reveal`` arms trained).
 """
 
 import argparse
@@ -27,7 +28,8 @@ import jax.numpy as jnp  # noqa: E402
 
 import plugins  # noqa: E402
 from aster_jax import rundir  # noqa: E402
-from aster_jax.networks import make_networks  # noqa: E402
+import reveal  # noqa: E402
+from aster_jax import networks  # noqa: E402
 
 OUTCOMES = ("success", "crash", "stall", "time")
 
@@ -43,7 +45,7 @@ class StraightRetryEnv(plugins.StraightTransitionEnv, plugins.RetryEnv):
 def measure(policy_path, envs=512, steps=3000, p_retry=0.0, deterministic=False, seed=0, std=None, straight=False):
     sp = rundir.open_policy(policy_path)
     env = (StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_config, p_retry=p_retry)
-    nets = make_networks(sp.policy.network)
+    nets = networks.make_networks(sp.policy.network)  # by the module: reveal.install replaces it
     params = sp.policy.params
     reset, step = jax.vmap(env.reset), jax.vmap(env.step)
 
@@ -111,7 +113,12 @@ def main(argv=None):
                     help="fly the policy's mean with this fixed pre-tanh std instead of its own (repeatable)")
     ap.add_argument("--straight", action="store_true",
                     help="the transitions of plugins.StraightTransitionEnv (the inverted gate 2-4 m ahead of the upright one)")
+    ap.add_argument("--reveal", type=float, default=None, metavar="D",
+                    help="show the policy reveal.py's observation (the gate revealed within D m)")
+    ap.add_argument("--reveal-cone", type=float, default=None, metavar="DEG")
     a = ap.parse_args(argv)
+    if a.reveal is not None:
+        reveal.install(rundir.open_policy(a.policy).env_config.obs, a.reveal, a.reveal_cone)
     for std in a.std or [None]:
         print(json.dumps(measure(a.policy, a.envs, a.steps, a.p_retry, a.deterministic, a.seed, std, a.straight)), flush=True)
 
