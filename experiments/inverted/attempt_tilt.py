@@ -7,7 +7,9 @@ stall, time) with the largest tilt reached during it: whether the policy tried t
 
 ``--straight``: the transitions of ``plugins.StraightTransitionEnv``; ``--reveal D``: the
 policy sees the observation of ``reveal.py`` (as trained by the ``reveal`` arms). 512 envs x
-1500 steps.
+1500 steps. Printed also: the same geometry at the step an attempt first comes within 1.5 m
+(3-D) of the inverted gate (``reveal.py``'s distance), the body still upright: how the flight
+meets the gate when the reveal shows it.
 """
 import sys
 from pathlib import Path
@@ -29,7 +31,7 @@ env = (attempts.StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_confi
 nets = networks.make_networks(sp.policy.network); params = sp.policy.params
 E, T = 512, 1500
 def one(c, key):
-    st, open_, maxtilt, age, d0 = c
+    st, open_, maxtilt, age, d0, near = c
     s0 = st.pipeline_state
     was_over = maxtilt > 90.0
     dp = nets.dist_params(params, st.obs)
@@ -48,6 +50,9 @@ def one(c, key):
     geo = jnp.stack([jnp.linalg.norm(dx[:, :2], axis=-1), dx[:, 2], s0.sys.x_q[:, 2], s0.sys.v_q[:, 2],
                      jnp.linalg.norm(s0.sys.v_q, axis=-1), age * 0.01, d0,
                      jnp.degrees(jnp.arccos(jnp.clip(cosb, -1, 1)))], -1)
+    # the reveal's moment: the first step of an attempt within 1.5 m of the gate, the body upright
+    close = open_ & ~near & (jnp.linalg.norm(dx, axis=-1) < 1.5) & (tilt < 90.0)
+    near = (near | close) & open_
     succ = open_ & passed & cur_inv; ended = succ | (open_ & done)
     # record (maxtilt, outcome code) at each ended attempt: 0 success 1 crash-quad_ground 2 payload_ground 3 other crash 4 stall 5 time
     code = jnp.where(succ, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5)))))
@@ -59,10 +64,12 @@ def one(c, key):
     d_new = jnp.linalg.norm(out.pipeline_state.wp_pos[:, 0, :2] - out.pipeline_state.sys.x_q[:, :2], axis=-1)
     age = jnp.where(start, 0.0, age + 1.0)
     d0 = jnp.where(start, d_new, d0)
-    return (out, open_, maxtilt, age, d0), (o, mt, jnp.where(over[:, None], geo, jnp.nan))
+    near = jnp.where(start | ended, False, near)
+    return (out, open_, maxtilt, age, d0, near), (o, mt, jnp.where(over[:, None], geo, jnp.nan),
+                                                  jnp.where(close[:, None], jnp.concatenate([geo, tilt[:, None]], -1), jnp.nan))
 st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), E))
-c = (st, jnp.zeros(E, bool), jnp.zeros(E), jnp.zeros(E), jnp.zeros(E))
-_, (o, mt, geo) = jax.jit(lambda c, k: jax.lax.scan(one, c, k))(c, jax.random.split(jax.random.PRNGKey(1), T))
+c = (st, jnp.zeros(E, bool), jnp.zeros(E), jnp.zeros(E), jnp.zeros(E), jnp.zeros(E, bool))
+_, (o, mt, geo, geo15) = jax.jit(lambda c, k: jax.lax.scan(one, c, k))(c, jax.random.split(jax.random.PRNGKey(1), T))
 o, mt = np.asarray(o).ravel(), np.asarray(mt).ravel(); sel = o >= 0; o, mt = o[sel], mt[sel]
 names = ["pass", "quad_ground", "payload_ground", "other crash", "stall", "time"]
 print(pol, "straight" if straight else "standard", "attempts", len(o))
@@ -77,3 +84,10 @@ if len(geo):
           f"{q(geo[:, 0])} m, gate above the quadrotor {q(geo[:, 1])} m, height {q(geo[:, 2])} m, v_z {q(geo[:, 3])} m/s, "
           f"speed {q(geo[:, 4])} m/s, time since the upright gate {q(geo[:, 5])} s, horizontal distance then "
           f"{q(geo[:, 6])} m, gate bearing from the velocity {q(geo[:, 7])} deg")
+geo15 = np.asarray(geo15).reshape(-1, 9)
+geo15 = geo15[np.isfinite(geo15[:, 0])]
+if len(geo15):
+    q = lambda x: "/".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))  # noqa: E731
+    print(f"  at 1.5 m from the gate, upright ({len(geo15)} attempts), p10/p50/p90: horizontal distance {q(geo15[:, 0])} m, "
+          f"gate above {q(geo15[:, 1])} m, speed {q(geo15[:, 4])} m/s, time since the upright gate {q(geo15[:, 5])} s, "
+          f"tilt {q(geo15[:, 8])} deg, gate bearing from the velocity {q(geo15[:, 7])} deg")
