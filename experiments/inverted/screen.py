@@ -98,6 +98,10 @@ ARMS = {
     # gate revealed only within 1.5 m AND within 45 deg of the horizontal velocity
     "reveal15c45-rollseed60-stallcost": ([], lambda cfg: (reveal.install(cfg.obs, 1.5, 45.0),
                                                           plugins.RollSeedStallCostEnv(cfg, share=0.6))[1]),
+    # the dose: reveal15-rollseed60-stallcost learned the roll on both seeds but flew upright worse
+    # than the baseline (0.72-0.93 waypoints against 1.38-1.65): half its roll seeds
+    "reveal15-rollseed30-stallcost": ([], lambda cfg: (reveal.install(cfg.obs, 1.5),
+                                                       plugins.RollSeedStallCostEnv(cfg, share=0.3))[1]),
     # the turn before the roll: turnroll80 alone learned no roll (plugins.TurnRollSeedEnv), but the
     # reveal now keeps the gate hidden during the seeds' banked turn, so the turn-roll seeds meet
     # the combination's flight where it rolls too early (the gate 53-151 deg off the velocity)
