@@ -31,7 +31,7 @@ env = (attempts.StraightRetryEnv if straight else plugins.RetryEnv)(sp.env_confi
 nets = networks.make_networks(sp.policy.network); params = sp.policy.params
 E, T = 512, 1500
 def one(c, key):
-    st, open_, maxtilt, age, d0, near = c
+    st, open_, maxtilt, age, d0, near, vz_over = c
     s0 = st.pipeline_state
     was_over = maxtilt > 90.0
     dp = nets.dist_params(params, st.obs)
@@ -53,11 +53,13 @@ def one(c, key):
     # the reveal's moment: the first step of an attempt within 1.5 m of the gate, the body upright
     close = open_ & ~near & (jnp.linalg.norm(dx, axis=-1) < 1.5) & (tilt < 90.0)
     near = (near | close) & open_
+    vz_over = jnp.where(over, s0.sys.v_q[:, 2], vz_over)
     succ = open_ & passed & cur_inv; ended = succ | (open_ & done)
     # record (maxtilt, outcome code) at each ended attempt: 0 success 1 crash-quad_ground 2 payload_ground 3 other crash 4 stall 5 time
     code = jnp.where(succ, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5)))))
     o = jnp.where(ended, code, -1)
     mt = jnp.where(ended, maxtilt, -1.0)
+    vo = jnp.where(ended & (maxtilt > 90.0), vz_over, jnp.nan)
     open_ = (open_ & ~ended) | start
     maxtilt = jnp.where(start | ended, 0.0, maxtilt)
     # steps since the attempt began (the upright gate passed) and the horizontal distance then
@@ -65,12 +67,12 @@ def one(c, key):
     age = jnp.where(start, 0.0, age + 1.0)
     d0 = jnp.where(start, d_new, d0)
     near = jnp.where(start | ended, False, near)
-    return (out, open_, maxtilt, age, d0, near), (o, mt, jnp.where(over[:, None], geo, jnp.nan),
+    return (out, open_, maxtilt, age, d0, near, vz_over), (o, mt, vo, jnp.where(over[:, None], geo, jnp.nan),
                                                   jnp.where(close[:, None], jnp.concatenate([geo, tilt[:, None]], -1), jnp.nan))
 st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), E))
-c = (st, jnp.zeros(E, bool), jnp.zeros(E), jnp.zeros(E), jnp.zeros(E), jnp.zeros(E, bool))
-_, (o, mt, geo, geo15) = jax.jit(lambda c, k: jax.lax.scan(one, c, k))(c, jax.random.split(jax.random.PRNGKey(1), T))
-o, mt = np.asarray(o).ravel(), np.asarray(mt).ravel(); sel = o >= 0; o, mt = o[sel], mt[sel]
+c = (st, jnp.zeros(E, bool), jnp.zeros(E), jnp.zeros(E), jnp.zeros(E), jnp.zeros(E, bool), jnp.zeros(E))
+_, (o, mt, vo, geo, geo15) = jax.jit(lambda c, k: jax.lax.scan(one, c, k))(c, jax.random.split(jax.random.PRNGKey(1), T))
+o, mt, vo = np.asarray(o).ravel(), np.asarray(mt).ravel(), np.asarray(vo).ravel(); sel = o >= 0; o, mt, vo = o[sel], mt[sel], vo[sel]
 names = ["pass", "quad_ground", "payload_ground", "other crash", "stall", "time"]
 print(pol, "straight" if straight else "standard", "attempts", len(o))
 for k, n in enumerate(names):
@@ -91,3 +93,14 @@ if len(geo15):
     print(f"  at 1.5 m from the gate, upright ({len(geo15)} attempts), p10/p50/p90: horizontal distance {q(geo15[:, 0])} m, "
           f"gate above {q(geo15[:, 1])} m, speed {q(geo15[:, 4])} m/s, time since the upright gate {q(geo15[:, 5])} s, "
           f"tilt {q(geo15[:, 8])} deg, gate bearing from the velocity {q(geo15[:, 7])} deg")
+# the climb at the turn-over against the outcome (attempts that passed 90 deg)
+turned = np.isfinite(vo)
+if turned.sum():
+    edges = [-np.inf, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, np.inf]
+    cells = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        b = turned & (vo >= lo) & (vo < hi)
+        if b.sum():
+            cells.append(f"[{lo:g}, {hi:g}): {b.sum()} attempts, {np.mean(o[b] == 0) * 100:.0f} % passed, "
+                         f"{np.mean((o[b] == 1) | (o[b] == 2)) * 100:.0f} % on the floor")
+    print("  v_z at the turn-over [m/s] against the outcome: " + "; ".join(cells))
