@@ -78,18 +78,23 @@ print(pol, "straight" if straight else "standard", "attempts", len(o))
 for k, n in enumerate(names):
     s = o == k
     if s.sum(): print(f"  {n:15s} {s.mean()*100:5.1f} %  max tilt p10/p50/p90 {np.percentile(mt[s],[10,50,90]).round(0)}  share > 90 deg {np.mean(mt[s]>90):.2f}")
-geo = np.asarray(geo).reshape(-1, 8)
-geo = geo[np.isfinite(geo[:, 0])]
+def recorded(a, width):
+    """The rows of a per-step record where something was recorded (NaN elsewhere)."""
+    a = np.asarray(a).reshape(-1, width)
+    return a[np.isfinite(a[:, 0])]
+
+
+def q(x):
+    return "/".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))
+
+
+geo, geo15 = recorded(geo, 8), recorded(geo15, 9)
 if len(geo):
-    q = lambda x: "/".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))  # noqa: E731
     print(f"  at the turn-over (first step past 90 deg, {len(geo)} attempts), p10/p50/p90: horizontal distance to the gate "
           f"{q(geo[:, 0])} m, gate above the quadrotor {q(geo[:, 1])} m, height {q(geo[:, 2])} m, v_z {q(geo[:, 3])} m/s, "
           f"speed {q(geo[:, 4])} m/s, time since the upright gate {q(geo[:, 5])} s, horizontal distance then "
           f"{q(geo[:, 6])} m, gate bearing from the velocity {q(geo[:, 7])} deg")
-geo15 = np.asarray(geo15).reshape(-1, 9)
-geo15 = geo15[np.isfinite(geo15[:, 0])]
 if len(geo15):
-    q = lambda x: "/".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))  # noqa: E731
     print(f"  at 1.5 m from the gate, upright ({len(geo15)} attempts), p10/p50/p90: horizontal distance {q(geo15[:, 0])} m, "
           f"gate above {q(geo15[:, 1])} m, speed {q(geo15[:, 4])} m/s, time since the upright gate {q(geo15[:, 5])} s, "
           f"tilt {q(geo15[:, 8])} deg, gate bearing from the velocity {q(geo15[:, 7])} deg")
