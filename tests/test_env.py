@@ -70,6 +70,7 @@ def test_config_defaults_are_paper_table_1():
     assert c.episode_steps == 1000 and c.hdss.hdss_fraction == 0.9
     assert c.observation_size == 37 and c.obs.frame == "world" and not c.obs.height
     assert r.progress == 0.0 and c.episode.waypoint_timeout_s is None  # the options beyond the paper: off
+    assert r.r_stall is None and r.stall_penalty == 10.0 and c.roll_seed.share == 0.0 and c.obs.reveal_distance is None
 
 
 @pytest.mark.parametrize("path, value", [
@@ -80,6 +81,9 @@ def test_config_defaults_are_paper_table_1():
     ("dynamics", {"inertia": 4e-4}), ("dynamics", {"m_l": [0.1, 0.2, 0.3]}), ("dynamics", {"l": float("nan")}),
     ("dynamics", {"m_l": True}), ("dynamics", {"n_substeps": 0}), ("dynamics", {"dt": -0.01}),
     ("dynamics", {"omega_max": [10.0, "x", 3.0]}), ("randomize", {"dt": 0.1}),
+    ("reward.r_stall", -1.0), ("obs.reveal_distance", 0.0), ("obs.reveal_distance", float("inf")),
+    ("roll_seed.share", 1.5), ("roll_seed.speed", (4.0, 1.5)), ("roll_seed.pre_steps", (-1, 4)),
+    ("roll_seed.min_lead", 0), ("roll_seed.pitch_rate", 2.0),
 ])
 def test_config_refuses_invalid_values_naming_the_field(path, value):
     with pytest.raises(ConfigError) as e:
@@ -385,6 +389,14 @@ def test_waypoint_timeout_ends_a_stalled_episode_as_a_failure():
     assert float(s.metrics["terminated"]) == 1.0 and float(s.metrics["crash"]) == 0.0
     assert float(s.metrics["reward/crash"]) == -HOVER_CFG.reward.r_bound
     assert float(s.reward) == pytest.approx(-HOVER_CFG.reward.r_bound + float(s.metrics["reward/smooth"]) + float(s.metrics["reward/safe"]))
+    # a stall priced apart (env.reward.r_stall): the same stall costs r_stall, a crash still r_bound
+    priced = with_(HOVER_CFG, episode__waypoint_timeout_s=0.05, reward__r_stall=27.25)
+    step_p = jax.jit(AsterEnv(priced).step)
+    s = jax.jit(AsterEnv(priced).reset)(jax.random.PRNGKey(3))
+    for _ in range(5):
+        s = step_p(s, a)
+    assert float(s.metrics["stalled"]) == 1.0 and float(s.metrics["reward/crash"]) == -27.25
+    assert float(reward_crash(priced, jnp.array(True), jnp.array(False))) == -10.0
     base = jax.jit(AsterEnv(HOVER_CFG).step)
     s = jax.jit(AsterEnv(HOVER_CFG).reset)(jax.random.PRNGKey(3))
     for _ in range(5):

@@ -4,6 +4,7 @@ is enough to port the observation: a NumPy flight computer that reads only polic
 rebuilds the observations of a recorded flight of the shipped policy (tests/data,
 ``record_flight``) to 1e-5."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -208,21 +209,24 @@ def _random_rotations(rng, n):
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
 
 
-@pytest.mark.parametrize("obs_frame", ["world", "heading"])
-@pytest.mark.parametrize("obs_height", [False, True])
-def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height):
-    """For the four observation variants (world/heading frame, with or without the height:
-    37, 38 values), rebuild the env's observation (``env.observe`` of random physical states,
-    and ``observation.observe`` of the same quantities) with nothing but the export layout:
-    its names, sizes and order, its frame labels read as written (``H``/``H<-.`` = turned by
-    H^T, H = rot_z(psi) of x_T's horizontal part, computed here in NumPy), row-major
-    rotations and ``observation_scale``'s divisors. The layout is observation.py's; this is
-    where the sidecar's description of it must agree with what the env computes."""
+@pytest.mark.parametrize("obs_frame,obs_height,reveal", [
+    ("world", False, None), ("world", True, None), ("heading", False, None), ("heading", True, None),
+    ("heading", False, 1.5), ("world", True, 1.5)])
+def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height, reveal):
+    """For the observation variants (world/heading frame, with or without the height: 37, 38
+    values, with or without the late reveal of inverted gates), rebuild the env's observation
+    (``env.observe`` of random physical states, and ``observation.observe`` of the same
+    quantities) with nothing but the export layout: its names, sizes and order, its frame
+    labels read as written (``H``/``H<-.`` = turned by H^T, H = rot_z(psi) of x_T's horizontal
+    part, computed here in NumPy), row-major rotations and ``observation_scale``'s divisors,
+    and the sidecar's reveal rule (an inverted current gate farther than its distance, the
+    body upright: R_T^W rot_x(pi) in its place). The layout is observation.py's; this is where
+    the sidecar's description of it must agree with what the env computes."""
     from aster_jax import observation as ob
     from aster_jax.dynamics import SystemState
     from aster_jax.env import AsterState, observe
 
-    cfg = EnvConfig(obs=ObservationConfig(frame=obs_frame, height=obs_height))
+    cfg = EnvConfig(obs=ObservationConfig(frame=obs_frame, height=obs_height, reveal_distance=reveal))
     n, rng = 64, np.random.default_rng(5)
     quat, R = _random_rotations(rng, n)
     _, wp_rot = _random_rotations(rng, 2 * n)
@@ -230,6 +234,7 @@ def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height):
     x_q = rng.uniform(-3, 3, (n, 3)) + [0, 0, 4.0]
     x_l, v_q, v_l = x_q + rng.uniform(-0.5, 0.5, (n, 3)), rng.normal(size=(n, 3)) * 3, rng.normal(size=(n, 3)) * 3
     wp_pos, a_prev = rng.uniform(-4, 4, (n, 2, 3)), rng.uniform(-1, 1, (n, 4))
+    wp_pos[:16, 0] = x_q[:16] + rng.uniform(-0.8, 0.8, (16, 3))  # some current gates within 1.5 m
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     sys = SystemState(x_q=f32(x_q), v_q=f32(v_q), quat=f32(quat), omega=f32(np.zeros((n, 3))),
                       thrust=f32(np.zeros(n)), x_l=f32(x_l), v_l=f32(v_l), taut=jnp.ones(n, bool),
@@ -243,7 +248,15 @@ def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height):
     obs_direct = np.asarray(jax.vmap(lambda *q: ob.observe(cfg.obs, ob.Quantities(*q, z_floor=z_lo)))(
         *map(f32, (x_q, v_q, R, x_l, v_l, wp_pos, wp_rot, a_prev))))
 
-    physical = _physical_blocks(R, x_q, v_q, x_l, v_l, wp_pos, wp_rot, a_prev, z_lo=z_lo)
+    rule = export._reveal(cfg.obs)
+    assert rule["used"] == (reveal is not None)
+    shown = wp_rot.copy()
+    if rule["used"]:  # the sidecar's rule, in NumPy
+        hide = (wp_rot[:, 0, 2, 2] < 0) & (R[:, 2, 2] > 0) & (np.linalg.norm(wp_pos[:, 0] - x_q, axis=1)
+                                                                > rule["distance_m"])
+        shown[hide, 0] = wp_rot[hide, 0] @ np.diag([1.0, -1.0, -1.0])
+        assert 8 <= hide.sum() <= n - 8  # the check can fail: both cases occur
+    physical = _physical_blocks(R, x_q, v_q, x_l, v_l, wp_pos, shown, a_prev, z_lo=z_lo)
     R_T = physical["R_T^W"]
     psi = np.arctan2(R_T[:, 1, 0], R_T[:, 0, 0])
     c, s = np.cos(psi), np.sin(psi)
@@ -263,6 +276,11 @@ def test_every_layout_rebuilds_the_env_observation(obs_frame, obs_height):
     np.testing.assert_allclose(built / scale, obs_direct, rtol=1e-5, atol=2e-5)
     if obs_frame == "heading":  # the check can fail: the world-frame vectors differ
         assert np.abs(physical["dx_q1"] / export.K_Q - env_obs[:, :3]).max() > 0.1
+    if rule["used"]:  # ... and without the reveal the hidden rows, and only they, differ
+        plain = dataclasses.replace(cfg, obs=dataclasses.replace(cfg.obs, reveal_distance=None))
+        plain_obs = np.asarray(jax.vmap(lambda s: observe(plain, s))(state))
+        assert np.abs(plain_obs[hide] - env_obs[hide]).max(axis=1).min() > 0.1
+        np.testing.assert_array_equal(plain_obs[~hide], env_obs[~hide])
 
 
 # ----------------------------------------------------------------------------- porting from the sidecar alone

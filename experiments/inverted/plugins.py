@@ -3,13 +3,15 @@ training, leaving the package alone (evaluation flies the protocol's tracks with
 standard env, as for every run).
 """
 
+import dataclasses
+import math
+
 import jax
 import jax.numpy as jnp
 
-from aster_jax import so3
-import math
-
 from aster_jax import dynamics as dyn
+from aster_jax import rollseed, so3
+from aster_jax.config import EnvConfig, RollSeedConfig
 from aster_jax.env import AsterEnv, attitude_error, observe, plane_crossed
 from aster_jax.sampler import is_inverted, waypoint_rot
 
@@ -135,122 +137,85 @@ class StallCostEnv(AsterEnv):
     like a crash, but ``T`` steps later, so its present value is ``gamma^T`` of a crash's
     (0.37 at gamma 0.995 and 2 s), and a policy that cannot yet pass learns to wait in front
     of the gate (``results/screening.md``, "What an attempt is worth"). Here a stall costs
-    ``r_bound / gamma^T`` instead, so that waiting until the stall limit is worth what an
-    immediate crash is; everything else unchanged."""
+    ``r_bound / gamma^T`` instead (``env.reward.r_stall``, in the package since the ``aster``
+    preset), so that waiting until the stall limit is worth what an immediate crash is."""
 
     def __init__(self, config=None, track=None, gamma: float = 0.995, **kw):
-        super().__init__(config, track, **kw)  # **kw: a base after it in a combined class
-        steps = int(round(self.cfg.episode.waypoint_timeout_s / self.dt))
-        self.extra = float(self.cfg.reward.r_bound * (gamma ** -steps - 1.0))
+        cfg = config if config is not None else EnvConfig()
+        cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, r_stall=stall_price(cfg, gamma)))
+        super().__init__(cfg, track, **kw)  # **kw: a base after it in a combined class
 
-    def step(self, state, action):
-        out = super().step(state, action)
-        return out.replace(reward=out.reward - self.extra * out.metrics["stalled"])
+
+def stall_price(cfg, gamma: float = 0.995) -> float:
+    """``r_bound / gamma^T``, T the stall limit in steps: a stall worth an immediate crash."""
+    return float(cfg.reward.r_bound * gamma ** -int(round(cfg.episode.waypoint_timeout_s / cfg.dt)))
 
 
 class RollSeedEnv(AsterEnv):
-    """Hypothesis 2 by a directed generator: seeds that contain the rotation into inverted
-    flight. No setting of HDSS's back-propagation (goal thrust, snap, horizon, the goal's cable
-    direction up to the full sphere; ``seed_stats.py``) starts more than 8 % of its inverted
-    seeds below 90 deg of tilt: with a smooth random snap the thrust can only point at the floor
-    for the whole history, a ballistic throw. The shipped policy's pass is a half-roll at full
-    rate with high thrust, 3-4 m/s, the payload whipped round on its taut cable
-    (``tests/data/shipped_policy_flight.npz``), far beyond the snap of HDSS's random process.
+    """Hypothesis 2 by a directed generator: the package's roll seeds (``rollseed.py``,
+    ``env.roll_seed``; they entered the package with the ``aster`` preset) with the settings of
+    a screen, and the screens' variants of the flight before the roll. ``share``, ``speed``,
+    ``vz``, ``n_pre``, ``n_post``, ``thrust``, ``pitch``, ``min_lead`` are ``RollSeedConfig``'s
+    ``share``, ``speed``, ``climb``, ``pre_steps``, ``post_steps``, ``thrust``, ``pitch_rate``,
+    ``min_lead``; the same draws as the package's for the level start.
 
-    Here a ``share`` of the training resets is a *roll seed*, made by flying the real dynamics
-    forward (the env's own ``dyn.step``, the episode's randomised vehicle): upright flight at
-    ``speed`` along a random heading, climbing at ``vz``, hover thrust for ``n_pre`` steps,
-    then a half-roll about the body's x axis at full roll rate (either sign) with a random
-    thrust and pitch-rate command until the tilt passes 160 deg, then ``n_post`` steps with zero
-    rates. The inverted gate is placed where that flight is then (half a step before, so that
-    the plane is crossed), framed as the sampler's inverted gates (x_T the body's heading), so
-    the open-loop commands pass it; the episode starts at a uniformly drawn step of that flight
-    from its start up to ``min_lead`` steps before the gate, mostly upright (the roll's
-    initiation is the part to learn). Infeasible draws (not inverted within 20 deg at the
-    gate, a gate outside 0.5-3.2 m or the sampler's region, the flight leaving the workspace,
-    or not moving along x_T) fall back to the standard composite reset. The next gate is the
-    sampler's, as after any gate."""
+    The "wide" variant: the flight before the roll as flight has it, not level and still:
+    initial tilt up to ``tilt0_deg``, the cable up to ``cable0_deg`` from the vertical swinging
+    at up to ``swing0`` rad/s, and during the ``n_pre`` steps a random constant rate command
+    (normalised, up to ``pre_rate`` per axis) and thrust (hover +- ``pre_thrust``); zeros give
+    the level start. ``pre_context`` / ``pre_action``: a subclass's flight before the roll."""
 
-    N = 90  # steps flown per candidate
+    N = rollseed.N_STEPS  # steps flown per candidate
 
     def __init__(self, config=None, track=None, share: float = 0.3, speed=(1.5, 4.0), vz=(-0.5, 2.0),
                  n_pre=(0, 40), n_post=(0, 12), thrust=(-0.2, 0.9), pitch=0.3, min_lead: int = 8,
                  tilt0_deg: float = 0.0, cable0_deg: float = 0.0, swing0: float = 0.0, pre_rate: float = 0.0,
                  pre_thrust: float = 0.0):
-        super().__init__(config, track)
-        self.share, self.speed, self.vz = float(share), tuple(speed), tuple(vz)
-        self.n_pre, self.n_post, self.thrust = tuple(n_pre), tuple(n_post), tuple(thrust)
-        self.pitch, self.min_lead = float(pitch), int(min_lead)
-        # the "wide" variant: the flight before the roll as flight has it, not level and still:
-        # initial tilt up to tilt0_deg, the cable up to cable0_deg from the vertical swinging at up
-        # to swing0 rad/s, and during the n_pre steps a random constant rate command (normalised,
-        # up to pre_rate per axis) and thrust (hover +- pre_thrust); zeros give the level start
+        cfg = config if config is not None else EnvConfig()
+        cfg = dataclasses.replace(cfg, roll_seed=RollSeedConfig(
+            share=share, speed=speed, climb=vz, pre_steps=n_pre, post_steps=n_post, thrust=thrust, pitch_rate=pitch,
+            min_lead=min_lead))
+        super().__init__(cfg, track)
         self.tilt0, self.cable0 = math.radians(tilt0_deg), math.radians(cable0_deg)
         self.swing0, self.pre_rate, self.pre_thrust = float(swing0), float(pre_rate), float(pre_thrust)
 
-    def roll_flight(self, key, params):
-        """One candidate: ``dict(states (N+1,), actions (N,), t_end, gate_pos, gate_rot, feasible)``."""
-        ks = jax.random.split(key, 9)
-        u = lambda k, lo, hi: jax.random.uniform(k, (), minval=lo, maxval=hi)  # noqa: E731
+    def _wide_start(self, key, ks, params):
         r = self.cfg.sampler.region_xy - 1.0
+        u = lambda k, lo, hi: jax.random.uniform(k, (), minval=lo, maxval=hi)  # noqa: E731
         psi = u(ks[0], -jnp.pi, jnp.pi)
         x0 = jnp.array([u(ks[1], -r, r), u(jax.random.fold_in(ks[1], 1), -r, r), u(ks[2], 1.0, 2.5)])
         heading = jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
-        v0 = u(ks[3], *self.speed) * heading + jnp.array([0.0, 0.0, u(ks[4], *self.vz)])
+        v0 = u(ks[3], *self.cfg.roll_seed.speed) * heading + jnp.array([0.0, 0.0, u(ks[4], *self.cfg.roll_seed.climb)])
         kw = jax.random.split(jax.random.fold_in(key, 0x3A1D), 6)
-        if self.tilt0 > 0.0 or self.cable0 > 0.0:  # static: the level start draws nothing more
-            tilt_axis = jax.random.uniform(kw[0], (), minval=-jnp.pi, maxval=jnp.pi)
-            tilt = u(kw[1], 0.0, self.tilt0)
-            phi = tilt * jnp.array([jnp.cos(tilt_axis), jnp.sin(tilt_axis), 0.0])
-            quat = so3.rot_to_quat(so3.rot_z(psi) @ so3.quat_to_rot(so3.quat_exp(phi)))
-            c_ang, c_az = u(kw[2], 0.0, self.cable0), u(kw[3], -jnp.pi, jnp.pi)
-            rho = jnp.array([jnp.sin(c_ang) * jnp.cos(c_az), jnp.sin(c_ang) * jnp.sin(c_az), -jnp.cos(c_ang)])
-            w = jax.random.uniform(kw[4], (3,), minval=-self.swing0, maxval=self.swing0)
-            sys0 = dyn.make_state(params, x0, x_l=x0 + params.l * rho, v_q=v0,
-                                  v_l=v0 + params.l * jnp.cross(w, rho), quat=quat)
-        else:
-            sys0 = dyn.make_state(params, x0, v_q=v0, quat=so3.rot_to_quat(so3.rot_z(psi)))
-        sign = jnp.where(jax.random.bernoulli(ks[5]), 1.0, -1.0)
-        thr = u(ks[6], *self.thrust)
-        pitch = u(jax.random.fold_in(ks[6], 1), -self.pitch, self.pitch)
-        n_pre = jax.random.randint(ks[7], (), self.n_pre[0], self.n_pre[1] + 1)
-        n_post = jax.random.randint(ks[8], (), self.n_post[0], self.n_post[1] + 1)
-        hover = dyn.hover_action(params)
-        if self.pre_rate > 0.0 or self.pre_thrust > 0.0:
+        tilt_axis = jax.random.uniform(kw[0], (), minval=-jnp.pi, maxval=jnp.pi)
+        phi = u(kw[1], 0.0, self.tilt0) * jnp.array([jnp.cos(tilt_axis), jnp.sin(tilt_axis), 0.0])
+        quat = so3.rot_to_quat(so3.rot_z(psi) @ so3.quat_to_rot(so3.quat_exp(phi)))
+        c_ang, c_az = u(kw[2], 0.0, self.cable0), u(kw[3], -jnp.pi, jnp.pi)
+        rho = jnp.array([jnp.sin(c_ang) * jnp.cos(c_az), jnp.sin(c_ang) * jnp.sin(c_az), -jnp.cos(c_ang)])
+        w = jax.random.uniform(kw[4], (3,), minval=-self.swing0, maxval=self.swing0)
+        return dyn.make_state(params, x0, x_l=x0 + params.l * rho, v_q=v0, v_l=v0 + params.l * jnp.cross(w, rho),
+                              quat=quat)
+
+    def _pre(self, key, params, sys, hover):
+        if self.pre_rate > 0.0 or self.pre_thrust > 0.0:  # static
+            k5 = jax.random.split(jax.random.fold_in(key, 0x3A1D), 6)[5]
             hover = hover + jnp.concatenate([
-                jax.random.uniform(kw[5], (1,), minval=-self.pre_thrust, maxval=self.pre_thrust),
-                jax.random.uniform(jax.random.fold_in(kw[5], 1), (3,), minval=-self.pre_rate, maxval=self.pre_rate)])
-        roll_a = jnp.array([thr, sign, pitch, 0.0])
-        coast_a = jnp.array([thr, 0.0, 0.0, 0.0])
-        ctx = self.pre_context(jax.random.fold_in(key, 0x7A11))
+                jax.random.uniform(k5, (1,), minval=-self.pre_thrust, maxval=self.pre_thrust),
+                jax.random.uniform(jax.random.fold_in(k5, 1), (3,), minval=-self.pre_rate, maxval=self.pre_rate)])
+        return self.pre_action(params, sys, hover, self.pre_context(jax.random.fold_in(key, 0x7A11)))
 
-        def body(carry, t):
-            sys, rolled_at = carry
-            rolled = rolled_at >= 0
-            a = jnp.where(t < n_pre, self.pre_action(params, sys, hover, ctx), jnp.where(rolled, coast_a, roll_a))
-            sys1 = dyn.step(params, sys, a)
-            now = (t >= n_pre) & ~rolled & (so3.quat_to_rot(sys1.quat)[2, 2] < math.cos(math.radians(160.0)))
-            return (sys1, jnp.where(now, t + 1, rolled_at)), (sys1, a)
+    def _variant(self) -> dict:
+        wide = self.tilt0 > 0.0 or self.cable0 > 0.0
+        return dict(start=self._wide_start if wide else None, pre_action=self._pre, n_steps=self.N)
 
-        (_, rolled_at), (traj, acts) = jax.lax.scan(body, (sys0, jnp.int32(-1)), jnp.arange(self.N))
-        states = jax.tree.map(lambda a0, a: jnp.concatenate([a0[None], a]), sys0, traj)
-        t_end = jnp.clip(rolled_at + n_post, 1, self.N)
-        end = jax.tree.map(lambda a: a[t_end], states)
-        R = so3.quat_to_rot(end.quat)
-        xb = R[:, 0].at[2].set(0.0)
-        yaw = jnp.arctan2(xb[1], xb[0])
-        gate_rot = waypoint_rot(yaw, True)
-        gate_pos = end.x_q - 0.5 * (end.x_q - states.x_q[t_end - 1])
-        lo, hi = jnp.asarray(self._lo), jnp.asarray(self._hi)
-        upto = jnp.arange(self.N + 1) <= t_end
-        inside = jnp.all(jnp.where(upto[:, None], (states.x_q > lo + 0.05) & (states.x_q < hi - 0.05)
-                                   & (states.x_l > lo + 0.05) & (states.x_l < hi - 0.05), True))
-        feasible = (rolled_at >= 0) & (jnp.degrees(attitude_error(R, gate_rot)) < 20.0) & inside \
-            & (gate_pos[2] > 0.5) & (gate_pos[2] < 3.2) & jnp.all(jnp.abs(gate_pos[:2]) < self.cfg.sampler.region_xy) \
-            & (jnp.dot(end.v_q, gate_rot[:, 0]) > 0.5) & (t_end - self.min_lead >= 0) \
-            & jnp.all(jnp.isfinite(states.x_q))
-        return dict(states=states, actions=acts, t_end=t_end, gate_pos=gate_pos, gate_rot=gate_rot,
-                    feasible=feasible, rolled_at=rolled_at, n_pre=n_pre)
+    def roll_flight(self, key, params):
+        """One candidate (``rollseed.roll_flight``)."""
+        return rollseed.roll_flight(key, params, self.cfg.roll_seed, self._lo, self._hi, self.cfg.sampler.region_xy,
+                                    **self._variant())
+
+    def roll_seed(self, key, params):
+        return rollseed.roll_seed(key, params, self.cfg.roll_seed, self._lo, self._hi, self.cfg.sampler.region_xy,
+                                  **self._variant())
 
     def pre_context(self, key):
         """Random parameters of the flight before the roll (none: it holds ``hover``)."""
@@ -259,24 +224,6 @@ class RollSeedEnv(AsterEnv):
     def pre_action(self, params, sys, hover, ctx):
         """The action of a step before the roll: the (possibly perturbed) hover command."""
         return hover
-
-    def roll_seed(self, key, params):
-        """``(sys, prev_action, gate_pos, gate_rot, feasible, index)``: a seed on a candidate."""
-        k_f, k_i = jax.random.split(key)
-        f = self.roll_flight(k_f, params)
-        i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - self.min_lead, 0) + 1)
-        sys = jax.tree.map(lambda a: a[i], f["states"])
-        a_prev = jnp.where(i > 0, f["actions"][jnp.maximum(i - 1, 0)], dyn.hover_action(params))
-        return sys, a_prev, f["gate_pos"], f["gate_rot"], f["feasible"], i
-
-    def _training_start(self, params, k_seed, k_wp):
-        base = super()._training_start(params, k_seed, k_wp)
-        k_use, k_roll, k_next = jax.random.split(jax.random.fold_in(k_seed, 0x5011), 3)
-        sys, a_prev, p1, r1, ok, _ = self.roll_seed(k_roll, params)
-        p2, r2 = self.sample_next_waypoint(k_next, p1)
-        use = (jax.random.uniform(k_use) < self.share) & ok
-        roll = (sys, a_prev, jnp.stack([p1, p2]), jnp.stack([r1, r2]), jnp.ones((), bool))
-        return jax.tree.map(lambda a, b: jnp.where(use, a, b), roll, base)
 
 
 class RollSeedStallCostEnv(StallCostEnv, RollSeedEnv):

@@ -70,7 +70,9 @@ def _run_simulate(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- train
 def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="default",
-                   help="starting config: default (the paper's settings, sized for this machine) or smoke "
+                   help="starting config: default (the paper's settings, sized for this machine), aster (the "
+                        "from-scratch recipe that learns inverted flight here: the gate revealed at 1.5 m, roll "
+                        "seeds, a stall priced as a crash; results/screening.md) or smoke "
                         "(3,072 env-steps: 1.5 minutes on a 2-core CPU with a cold compilation cache, mostly compiling; "
                         "tens of seconds with a warm one, which skips XLA but still traces the program)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",

@@ -5,12 +5,13 @@ One tree of frozen dataclasses with the paper's names::
     TrainConfig                 seed, chunking, checkpoints, init_policy, expert_policy
     ├── ppo: PPOConfig          PPO (num_envs, gamma, ...), with network: NetworkConfig
     └── env: EnvConfig
-        ├── obs:       observation.ObservationConfig   k_q, k_v, k_l, frame, height
-        ├── reward:    RewardConfig                    lambda_1..3, sigma_p, sigma_theta, C, r_exceed, r_bound, progress
+        ├── obs:       observation.ObservationConfig   k_q, k_v, k_l, frame, height, reveal_distance
+        ├── reward:    RewardConfig                    lambda_1..3, sigma_p, sigma_theta, C, r_exceed, r_bound, r_stall, progress
         ├── traversal: TraversalConfig                 L, eps_theta
         ├── episode:   EpisodeConfig                   length_s, waypoint_timeout_s, workspace_lo/hi
         ├── sampler:   SamplerConfig                   p_inverted, offset_xy, height, region_xy, heading_noise_deg
         ├── hdss:      HDSSConfig                      K, dt, hdss_fraction, sampling ranges
+        ├── roll_seed: RollSeedConfig                  share of roll seeds and their ranges (not in the paper)
         ├── dynamics   overrides of the nominal vehicle (vehicle.NOMINAL), e.g. {"m_l": 0.042}
         ├── randomize  per-episode domain randomisation, field -> relative half-width
         └── reset_chunk  performance only
@@ -126,6 +127,52 @@ class HDSSConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class RollSeedConfig:
+    """Roll seeds (not in the paper; ``rollseed.py``): a ``share`` of the training resets
+    starts on a half-roll into an inverted gate, flown forward with the real dynamics from
+    upright flight, the gate placed where the roll ends. HDSS back-propagates from the gate
+    with a smooth random snap and so almost never seeds the rotation from upright flight
+    itself (``results/screening.md``); these seeds contain it. 0 (the default): off."""
+
+    share: float = 0.0
+    """probability that a training reset is a roll seed (an infeasible draw, 12 % of them at
+    the defaults, falls back to the composite reset; 75 % of the seeds start upright)."""
+    speed: tuple = (1.5, 4.0)
+    """m/s, horizontal speed of the upright flight before the roll."""
+    climb: tuple = (-0.5, 2.0)
+    """m/s, its vertical speed."""
+    pre_steps: tuple = (0, 40)
+    """steps of hover thrust before the roll begins (inclusive range)."""
+    post_steps: tuple = (0, 12)
+    """steps of zero rates after the tilt passes 160 deg, before the gate (inclusive range)."""
+    thrust: tuple = (-0.2, 0.9)
+    """normalised thrust command during the roll (the action's first entry)."""
+    pitch_rate: float = 0.3
+    """normalised pitch-rate command during the roll, ``U(-x, x)``."""
+    min_lead: int = 8
+    """the episode starts at a uniform step of the flight up to this many steps before the gate."""
+
+    def __post_init__(self):
+        for name in ("speed", "climb", "pre_steps", "post_steps", "thrust"):
+            v = getattr(self, name)
+            if isinstance(v, list):
+                object.__setattr__(self, name, tuple(v))
+            check(vector(getattr(self, name), 2) and getattr(self, name)[0] <= getattr(self, name)[1], name,
+                  "must be a range (lo, hi) with lo <= hi", v)
+        check(finite_number(self.share) and 0.0 <= self.share <= 1.0, "share", "must be a probability in [0, 1]",
+              self.share)
+        for name in ("pre_steps", "post_steps"):
+            lo, hi = getattr(self, name)
+            check(lo == int(lo) and lo >= 0 and hi == int(hi), name, "must be whole numbers of steps >= 0",
+                  getattr(self, name))
+            object.__setattr__(self, name, (int(lo), int(hi)))
+        check(finite_number(self.pitch_rate) and 0.0 <= self.pitch_rate <= 1.0, "pitch_rate",
+              "must be in [0, 1] (a normalised rate)", self.pitch_rate)
+        check(isinstance(self.min_lead, int) and not isinstance(self.min_lead, bool) and self.min_lead >= 1,
+              "min_lead", "must be a positive integer", self.min_lead)
+
+
+@dataclasses.dataclass(frozen=True)
 class NetworkConfig:
     """What is needed to rebuild the networks (saved next to every checkpoint)."""
 
@@ -210,7 +257,12 @@ class RewardConfig:
     """penalty per step while the payload is above the rotor plane, z_l^B > 0 (Table I)."""
     r_bound: float = 10.0
     """penalty when the quadrotor or the payload leaves the workspace (terminates; Table I),
-    also charged for a stall (``EpisodeConfig.waypoint_timeout_s``)."""
+    also charged for a stall (``EpisodeConfig.waypoint_timeout_s``) unless ``r_stall`` is set."""
+    r_stall: Optional[float] = None
+    """penalty of a stall (not in the paper; None: ``r_bound``). A stall comes ``T`` steps
+    after the last traversal, so at discount gamma it weighs ``gamma^T`` of a crash now
+    (0.37 at 0.995 and 2 s), and a policy that cannot yet pass learns to wait in front of the
+    gate; ``r_bound / gamma^T`` (27.3 there) makes waiting worth what an immediate crash is."""
     progress: float = 0.0
     """per metre, a progress reward (not in the paper; 0: off), as in drone-racing RL:
     ``+progress * (|x_q - p_wp| - |x_q' - p_wp|)`` toward the waypoint current before the
@@ -219,7 +271,14 @@ class RewardConfig:
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            check(finite_number(v) and v >= 0, f.name, "must be a finite number >= 0", v)
+            if f.name == "r_stall" and v is None:
+                continue
+            check(finite_number(v) and v >= 0, f.name, "must be a finite number >= 0" + (
+                " or None (r_bound)" if f.name == "r_stall" else ""), v)
+
+    @property
+    def stall_penalty(self) -> float:
+        return self.r_bound if self.r_stall is None else self.r_stall
 
 
 @dataclasses.dataclass(frozen=True)
@@ -291,6 +350,7 @@ class EnvConfig:
     episode: EpisodeConfig = EpisodeConfig()
     sampler: SamplerConfig = SamplerConfig()
     hdss: HDSSConfig = HDSSConfig()
+    roll_seed: RollSeedConfig = RollSeedConfig()
     dynamics: Mapping = ()
     """overrides of ``DynamicsParams.nominal`` as a mapping, e.g. ``{"m_l": 0.042}``."""
     randomize: Mapping = (("l", 0.2), ("m_l", 0.2))
@@ -415,6 +475,14 @@ PRESETS: dict[str, dict[str, Any]] = {
                 "ppo.total_env_steps": 120_000_000, "ppo.gamma": 0.995},
     "default-gpu": {"ppo.num_envs": 8192, "ppo.unroll_length": 32, "ppo.num_minibatches": 16, "ppo.num_epochs": 4,
                     "ppo.gamma": 0.995},
+    # the from-scratch recipe of issue 35 (results/screening.md): the default batch, the
+    # heading-frame observation, the inverted gate revealed at 1.5 m, 60 % roll seeds and a
+    # stall priced as an immediate crash (r_bound / 0.995^200), validated as it trains
+    "aster": {"ppo.num_envs": 512, "ppo.unroll_length": 32, "ppo.num_minibatches": 8, "ppo.num_epochs": 2,
+              "ppo.total_env_steps": 410_000_000, "ppo.gamma": 0.995, "env.obs.frame": "heading",
+              "env.obs.reveal_distance": 1.5, "env.episode.waypoint_timeout_s": 2.0, "env.roll_seed.share": 0.6,
+              "env.reward.r_stall": 27.251088, "validation.every": 100, "validation.tracks": 100,
+              "validation.seed": 2},
     "smoke": {"ppo.num_envs": 32, "ppo.unroll_length": 16, "ppo.num_minibatches": 4, "ppo.num_epochs": 2,
               "ppo.total_env_steps": 32 * 16 * 6, "iterations_per_call": 2, "checkpoint_every": 1},
 }
@@ -422,11 +490,12 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 def preset(name: str) -> TrainConfig:
     """``default`` (the paper's settings, sized for this machine: ``default-gpu`` on an
-    accelerator) or ``smoke`` (a minute on a CPU; CI)."""
+    accelerator), ``aster`` (the from-scratch recipe that learns inverted flight here) or
+    ``smoke`` (a minute on a CPU; CI)."""
     if name == "default" and on_accelerator():
         name = "default-gpu"
     if name not in PRESETS:
-        raise ConfigError("preset", f"unknown preset {name!r} (choose from default, smoke)")
+        raise ConfigError("preset", f"unknown preset {name!r} (choose from {', '.join(n for n in PRESETS if n != 'default-gpu')})")
     return apply_overrides(TrainConfig(), [f"{k}={_text(v)}" for k, v in PRESETS[name].items()])
 
 

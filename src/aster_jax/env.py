@@ -2,10 +2,11 @@
 
 Owns the task (paper II-B, II-E, SPEC §5, §7): the action mapping, the four reward terms,
 the traversal test, workspace termination, the waypoint queue, per-episode domain
-randomisation, the auto-reset with a fresh composite (HDSS / hover) seed, and the evaluation
-mode that flies a fixed track. The observation's layout is ``observation.py``'s, the
+randomisation, the auto-reset with a fresh composite (HDSS / hover) seed or, for
+``env.roll_seed.share`` of the training resets, a roll seed (``rollseed.py``), and the
+evaluation mode that flies a fixed track. The observation's layout is ``observation.py``'s, the
 configuration ``config.EnvConfig``'s, the random waypoints ``sampler.py``'s. It must not
-integrate physics (``dynamics``), seed states (``hdss``) or know about the learner (``ppo``).
+integrate physics (``dynamics``), seed states (``hdss``, ``rollseed``) or know about the learner (``ppo``).
 Written unbatched; ``jax.vmap`` it.
 
 Public API
@@ -56,7 +57,7 @@ from brax.envs.wrappers import training as brax_training
 from flax import struct
 
 from aster_jax import dynamics as dyn
-from aster_jax import hdss, so3
+from aster_jax import hdss, rollseed, so3
 from aster_jax import observation as ob
 from aster_jax import sampler as smp
 from aster_jax import tracks as tr
@@ -127,9 +128,10 @@ def reward_safe(cfg: EnvConfig, z_l_body) -> jax.Array:
     return jnp.where(z_l_body > 0.0, -cfg.reward.r_exceed, 0.0)
 
 
-def reward_crash(cfg: EnvConfig, crashed) -> jax.Array:
-    """-r_bound when the quadrotor or the payload left the workspace (or stalled), else 0."""
-    return jnp.where(crashed, -cfg.reward.r_bound, 0.0)
+def reward_crash(cfg: EnvConfig, crashed, stalled=False) -> jax.Array:
+    """-r_bound when the quadrotor or the payload left the workspace, -r_stall (r_bound unless
+    set) when the episode stalled, else 0."""
+    return jnp.where(crashed, -cfg.reward.r_bound, jnp.where(stalled, -cfg.reward.stall_penalty, 0.0))
 
 
 def reward_smooth(cfg: EnvConfig, action, prev_action) -> jax.Array:
@@ -289,7 +291,7 @@ class AsterEnv(brax_base.Env):
         terms = {
             "reward/target": reward_target(cfg, trav, dist, theta),
             "reward/safe": reward_safe(cfg, z_lB),
-            "reward/crash": reward_crash(cfg, crashed | stalled),
+            "reward/crash": reward_crash(cfg, crashed, stalled),
             "reward/smooth": reward_smooth(cfg, a, s.prev_action),
         }
         if cfg.reward.progress > 0.0:  # static; ``dist`` is already |x_q' - p_wp| for this waypoint
@@ -414,6 +416,19 @@ class AsterEnv(brax_base.Env):
         return sys, a_prev, wp_pos, wp_rot, use, t_limit
 
     def _training_start(self, params, k_seed, k_wp):
+        """A training start and its waypoint queue: a roll seed (``env.roll_seed.share`` of the
+        resets, where feasible) or the composite seed."""
+        base = self._composite_start(params, k_seed, k_wp)
+        if self.cfg.roll_seed.share <= 0.0:  # static
+            return base
+        k_use, k_roll, k_next = jax.random.split(jax.random.fold_in(k_seed, 0x5011), 3)
+        sys, a_prev, p1, r1, ok, _ = self.roll_seed(k_roll, params)
+        p2, r2 = self.sample_next_waypoint(k_next, p1)
+        use = (jax.random.uniform(k_use) < self.cfg.roll_seed.share) & ok
+        roll = (sys, a_prev, jnp.stack([p1, p2]), jnp.stack([r1, r2]), jnp.ones((), bool))
+        return _select(use, roll, base)
+
+    def _composite_start(self, params, k_seed, k_wp):
         """A composite seed (HDSS before a fresh waypoint, or hover) and its waypoint queue."""
         lo, hi = jnp.asarray(self._lo), jnp.asarray(self._hi)
         k1, k2, k3, k4 = jax.random.split(k_wp, 4)
@@ -440,6 +455,11 @@ class AsterEnv(brax_base.Env):
         """``(traversed, distance, theta_err)`` of a step (``traversal``); ``theta_err`` also
         enters ``reward_target``."""
         return traversal(self.cfg, x_prev, x_new, rot_B_new, wp_pos, wp_rot)
+
+    def roll_seed(self, key: jax.Array, params: DynamicsParams):
+        """A roll seed (``rollseed.roll_seed``): ``(sys, prev_action, gate_pos, gate_rot,
+        feasible, index)``."""
+        return rollseed.roll_seed(key, params, self.cfg.roll_seed, self._lo, self._hi, self.cfg.sampler.region_xy)
 
     def sample_first_waypoint(self, key: jax.Array):
         """The first waypoint of a training queue: ``(pos (3,), rot (3, 3))``."""

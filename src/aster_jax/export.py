@@ -477,6 +477,13 @@ def _heading(obs: ObservationConfig) -> dict:
             "from": "the run's env.obs.frame, observation.heading_frame"}
 
 
+def _reveal(obs: ObservationConfig) -> dict:
+    used = obs.reveal_distance is not None
+    return {"used": used, "distance_m": float(obs.reveal_distance) if used else None,
+            "rule": ob.REVEAL_RULE if used else "not used: the current waypoint's frame is always its real R_T^W",
+            "from": "the run's env.obs.reveal_distance, observation.shown_frames"}
+
+
 def _training_progress(source: rundir.SavedPolicy) -> dict:
     """``iteration``, ``env_steps`` of the policy and where they come from: the checkpoint's meta,
     else (a RUN/policy folder) its run's last checkpoint meta or last metrics.csv row."""
@@ -683,6 +690,7 @@ def _sidecar(source: rundir.SavedPolicy, input_units: str, consts: dict, module,
                      "(conventions.attitude); x_l, v_l: payload position and velocity in W; wp1, wp2: the current "
                      "and next gate (waypoints); a_prev: below",
             "heading_frame": heading,
+            "reveal": _reveal(obs),
             "height": {"used": bool(obs.height), "floor_z_m": float(env.episode.workspace_lo[2]),
                        "h_q": "z_q - floor_z_m (m): the quadrotor's height above the workspace floor, "
                               "env input h_q / k_z with k_z = k_q[2]" + ("" if obs.height else " (not in this "

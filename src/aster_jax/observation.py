@@ -62,6 +62,14 @@ class ObservationConfig:
     policy cannot tell a gate 0.5 m above the floor, where the hanging payload clears it by
     0.1 m, from one at 3 m. ``init_policy`` from a 37-value policy starts with zero weights on
     it (``networks.widen_observation``)."""
+    reveal_distance: Optional[float] = None
+    """m (not in the paper; None: off): an inverted current waypoint is observed as the
+    upright waypoint of the same heading, ``R_T^W rot_x(pi)`` in both rotation blocks, while
+    it is farther than this (3-D) and the body is upright (``z_B . z_W > 0``); within it, or
+    once the body has turned over, its real frame. The traversal test and the reward keep the
+    real frame. From-scratch policies follow the current waypoint's attitude as soon as they
+    see it and roll at once after an upright gate, far from the inverted one; revealed late,
+    the gate is met where a roll reaches it (``results/screening.md``). Still 37 values."""
 
     def __post_init__(self):
         for name in ("k_q", "k_v", "k_l"):
@@ -70,6 +78,9 @@ class ObservationConfig:
                   getattr(self, name))
         check(self.frame in FRAMES, "frame", f"must be one of {FRAMES}", self.frame)
         check(isinstance(self.height, (bool, np.bool_)), "height", "must be true or false", self.height)
+        d = self.reveal_distance
+        check(d is None or (isinstance(d, (int, float)) and not isinstance(d, bool) and np.isfinite(d) and d > 0),
+              "reveal_distance", "must be None (off) or a distance > 0 in metres", d)
 
     @property
     def size(self) -> int:
@@ -182,9 +193,28 @@ def heading_frame(wp_rot: jax.Array) -> jax.Array:
     return so3.rot_z(jnp.arctan2(x_t[1], x_t[0]))
 
 
+REVEAL_RULE = ("while the current waypoint is inverted (R_T^W[2][2] < 0), farther than reveal_distance (3-D, "
+               "|x_wp1 - x_q|) and the body upright (R_B^W[2][2] > 0), every block uses R_T^W rot_x(pi) "
+               "(R_T^W with its columns 1 and 2 negated: the upright waypoint of the same heading) for the "
+               "current waypoint's frame, the heading frame H included (x_T is the same); otherwise R_T^W")
+
+
+def shown_frames(cfg: ObservationConfig, q: Quantities) -> jax.Array:
+    """``(2, 3, 3)``: the waypoint frames the policy observes (``reveal_distance``'s rule;
+    the real ones without it)."""
+    if cfg.reveal_distance is None:  # static
+        return q.wp_rot
+    import jax.numpy as jnp
+    R = q.wp_rot[0]
+    hide = (R[2, 2] < 0.0) & (q.R_B[2, 2] > 0.0) & (jnp.linalg.norm(q.wp_pos[0] - q.x_q) > cfg.reveal_distance)
+    upright = R * jnp.array([1.0, -1.0, -1.0], R.dtype)  # R rot_x(pi): columns 1, 2 negated
+    return q.wp_rot.at[0].set(jnp.where(hide, upright, R))
+
+
 def observe(cfg: ObservationConfig, q: Quantities) -> jax.Array:
     """The scaled observation ``(cfg.size,)``; NaN -> 0, +-inf -> +-1e3."""
     import jax.numpy as jnp
+    q = q._replace(wp_rot=shown_frames(cfg, q))
     H_T = heading_frame(q.wp_rot[0]).T if cfg.frame == "heading" else None
     parts = []
     for b in layout(cfg):  # static
