@@ -36,7 +36,7 @@ def main(n: int, wide: bool = False, late: bool = False, turn: bool = False):
         k_p, k_f, k_i = jax.random.split(k, 3)
         params = env._params(k_p)
         f = env.roll_flight(k_f, params)
-        i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - env.min_lead, 0) + 1)
+        i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - env.cfg.roll_seed.min_lead, 0) + 1)
         tilt = jnp.degrees(jnp.arccos(jnp.clip(jax.vmap(so3.quat_to_rot)(f["states"].quat)[:, 2, 2], -1, 1)))
         s_end = jax.tree.map(lambda a: a[f["t_end"]], f["states"])
         zlB = jnp.dot(so3.quat_to_rot(s_end.quat)[:, 2], s_end.x_l - s_end.x_q)
