@@ -12,7 +12,7 @@ import jax.numpy as jnp
 from aster_jax import dynamics as dyn
 from aster_jax import rollseed, so3
 from aster_jax.config import EnvConfig, RollSeedConfig
-from aster_jax.env import AsterEnv, attitude_error, observe, plane_crossed
+from aster_jax.env import AsterEnv, attitude_error, observe, plane_crossed, track_start
 from aster_jax.sampler import is_inverted, waypoint_rot
 
 
@@ -322,3 +322,32 @@ class StraightTransitionEnv(AsterEnv):
         sys, a_prev, wp_pos, wp_rot, use = super()._training_start(params, k_seed, k_wp)
         p, r = self._straighten(jax.random.fold_in(k_wp, 0x57A2), wp_pos[0], wp_rot[0], wp_pos[1], wp_rot[1])
         return sys, a_prev, jnp.stack([wp_pos[0], p]), jnp.stack([wp_rot[0], r]), use
+
+
+class HoverStartEnv(AsterEnv):
+    """The protocol's start as a training reset. 31 % of the protocol's random tracks (311 of
+    the 1000 of seed 2) begin with an inverted gate flown from a hover 1 m behind it, facing it
+    (``tracks.sampled_track``), and no from-scratch policy has passed one: the combination at
+    2e8 ends 288 and 311 of its 1000 tracks there (``results/screening.md``). Training meets
+    that situation only by chance: a hover reset (10 %) at a random position with its first
+    waypoint up to 2.8 m away in any direction. Here a ``share`` of the composite resets is
+    the protocol's start instead: a fresh first waypoint (inverted with probability
+    ``p_inverted``, else the sampler's), the hover 1 m behind it along its x_T, facing it
+    (``env.track_start``: the evaluation's own start). Roll seeds, where configured, are drawn
+    on top as before."""
+
+    def __init__(self, config=None, track=None, share: float = 0.2, p_inverted: float = 1.0, **kw):
+        super().__init__(config, track, **kw)
+        self.hover_share, self.p_inv = float(share), float(p_inverted)
+
+    def _composite_start(self, params, k_seed, k_wp):
+        base = super()._composite_start(params, k_seed, k_wp)
+        k_use, k1, k_inv, k2 = jax.random.split(jax.random.fold_in(k_seed, 0x7A57), 4)
+        p1, r1 = self.sample_first_waypoint(k1)
+        inv = jax.random.uniform(k_inv) < self.p_inv
+        r1 = jnp.where(inv & ~is_inverted(r1), r1 @ jnp.diag(jnp.array([1.0, -1.0, -1.0])), r1)
+        p2, r2 = self.sample_next_waypoint(k2, p1)
+        sys, a_prev = track_start(params, p1, r1, jnp.asarray(self._lo), jnp.asarray(self._hi))
+        use = jax.random.uniform(k_use) < self.hover_share
+        start = (sys, a_prev, jnp.stack([p1, p2]), jnp.stack([r1, r2]), jnp.zeros((), bool))
+        return jax.tree.map(lambda a, b: jnp.where(use, a, b), start, base)

@@ -27,6 +27,9 @@ from aster_jax.env import AsterEnv  # noqa: E402
 BASELINE = ["env.obs.frame=heading", "env.episode.waypoint_timeout_s=2.0", "ppo.total_env_steps=40000000",
             "validation.every=100", "validation.tracks=100", "validation.seed=2"]
 
+# the package's options of --preset aster (config.PRESETS["aster"]) over the screening baseline
+ASTER = ["env.obs.reveal_distance=1.5", "env.roll_seed.share=0.6", "env.reward.r_stall=27.251088"]
+
 ARMS = {
     "baseline": ([], AsterEnv),
     # the budget: the baseline's waypoints were still rising at 4e7 (screening_curves.png); the same
@@ -107,6 +110,13 @@ ARMS = {
     # the combination's flight where it rolls too early (the gate 53-151 deg off the velocity)
     "reveal15-turnroll80-stallcost": ([], lambda cfg: (reveal.install(cfg.obs, 1.5),
                                                        plugins.TurnRollSeedStallCostEnv(cfg, share=0.8))[1]),
+    # the recipe as the package now has it (--preset aster at the screening budget; the same env
+    # as reveal15-rollseed60-stallcost, preset_check.py): the base of the arms below
+    "aster": (ASTER, AsterEnv),
+    # the protocol's start: 31 % of its tracks open with an inverted gate 1 m ahead of a hover,
+    # and no from-scratch policy passes one (aster at 2e8 ends 288 and 311 of 1000 tracks
+    # there); 20 % of the composite resets start as the protocol does, before an inverted gate
+    "aster-hoverinv20": (ASTER, lambda cfg: plugins.HoverStartEnv(cfg, share=0.2, p_inverted=1.0)),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
