@@ -82,7 +82,7 @@ def test_config_defaults_are_paper_table_1():
     ("dynamics", {"m_l": True}), ("dynamics", {"n_substeps": 0}), ("dynamics", {"dt": -0.01}),
     ("dynamics", {"omega_max": [10.0, "x", 3.0]}), ("randomize", {"dt": 0.1}),
     ("reward.r_stall", -1.0), ("obs.reveal_distance", 0.0), ("obs.reveal_distance", float("inf")),
-    ("roll_seed.share", 1.5), ("roll_seed.speed", (4.0, 1.5)), ("roll_seed.pre_steps", (-1, 4)),
+    ("roll_seed.share", 1.5), ("roll_seed.speed", (4.0, 1.5)), ("roll_seed.pre_steps", (-1, 4)), ("roll_seed.pre_steps", (0.5, 4)),
     ("roll_seed.min_lead", 0), ("roll_seed.pitch_rate", 2.0),
 ])
 def test_config_refuses_invalid_values_naming_the_field(path, value):

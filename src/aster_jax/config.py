@@ -562,6 +562,14 @@ def apply_overrides(cfg, overrides) -> Any:
     return cfg
 
 
+def _whole(v) -> int:
+    """``v`` as an int if it is a whole number (``4``, ``"4"``, ``4.0``), else ValueError."""
+    f = float(v)
+    if not f.is_integer():
+        raise ValueError(v)
+    return int(f)
+
+
 def coerce(value: Any, typ: Any, default: Any, where: str) -> Any:
     """A command-line string or JSON value as a field's type (``typ``, ``default``'s type)."""
     origin, args = typing.get_origin(typ), typing.get_args(typ)
@@ -584,10 +592,7 @@ def coerce(value: Any, typ: Any, default: Any, where: str) -> Any:
                 raise ValueError(value)
             return bool(value)
         if typ is int or (isinstance(default, int) and not isinstance(default, bool)):
-            f = float(value)
-            if not f.is_integer():
-                raise ValueError(value)
-            return int(f)
+            return _whole(value)
         if typ is float or isinstance(default, float):
             if isinstance(value, bool):
                 raise ValueError(value)
@@ -596,7 +601,7 @@ def coerce(value: Any, typ: Any, default: Any, where: str) -> Any:
             if isinstance(value, str):
                 value = json.loads(value) if value.strip().startswith("[") else value.split(",")
             elem = int if (args and args[0] is int) or (default and isinstance(default[0], int)) else float
-            return tuple(int(float(v)) if elem is int else float(v) for v in value)
+            return tuple(_whole(v) if elem is int else float(v) for v in value)
         if typ is str or isinstance(default, str):
             return str(value)
     except (ValueError, TypeError, json.JSONDecodeError):
