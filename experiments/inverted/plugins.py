@@ -12,7 +12,7 @@ import jax.numpy as jnp
 from aster_jax import dynamics as dyn
 from aster_jax import rollseed, so3
 from aster_jax.config import EnvConfig, RollSeedConfig
-from aster_jax.env import AsterEnv, attitude_error, observe, plane_crossed, track_start
+from aster_jax.env import AsterEnv, observe, plane_crossed, track_start
 from aster_jax.sampler import is_inverted, waypoint_rot
 
 
@@ -180,12 +180,8 @@ class RollSeedEnv(AsterEnv):
         self.swing0, self.pre_rate, self.pre_thrust = float(swing0), float(pre_rate), float(pre_thrust)
 
     def _wide_start(self, key, ks, params):
-        r = self.cfg.sampler.region_xy - 1.0
         u = lambda k, lo, hi: jax.random.uniform(k, (), minval=lo, maxval=hi)  # noqa: E731
-        psi = u(ks[0], -jnp.pi, jnp.pi)
-        x0 = jnp.array([u(ks[1], -r, r), u(jax.random.fold_in(ks[1], 1), -r, r), u(ks[2], 1.0, 2.5)])
-        heading = jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
-        v0 = u(ks[3], *self.cfg.roll_seed.speed) * heading + jnp.array([0.0, 0.0, u(ks[4], *self.cfg.roll_seed.climb)])
+        psi, x0, v0 = rollseed.start_draws(ks, self.cfg.roll_seed, self.cfg.sampler.region_xy)
         kw = jax.random.split(jax.random.fold_in(key, 0x3A1D), 6)
         tilt_axis = jax.random.uniform(kw[0], (), minval=-jnp.pi, maxval=jnp.pi)
         phi = u(kw[1], 0.0, self.tilt0) * jnp.array([jnp.cos(tilt_axis), jnp.sin(tilt_axis), 0.0])

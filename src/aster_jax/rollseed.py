@@ -46,17 +46,24 @@ StartFn = Callable[[jax.Array, jax.Array, DynamicsParams], SystemState]
 PreActionFn = Callable[[jax.Array, DynamicsParams, SystemState, jax.Array], jax.Array]
 
 
-def level_start(key: jax.Array, ks: jax.Array, params: DynamicsParams, cfg: RollSeedConfig,
-                region_xy: float) -> SystemState:
-    """Upright, level, the payload hanging: at 1-2.5 m inside ``region_xy - 1``, moving at
-    ``cfg.speed`` along a random heading and climbing at ``cfg.climb``."""
-    del key
+def start_draws(ks: jax.Array, cfg: RollSeedConfig, region_xy: float):
+    """``(psi, x0 (3,), v0 (3,))`` of a candidate (its keys ``ks[0:5]``): a heading, a position
+    at 1-2.5 m inside ``region_xy - 1``, a velocity of ``cfg.speed`` along the heading climbing
+    at ``cfg.climb``."""
     u = lambda k, lo, hi: jax.random.uniform(k, (), minval=lo, maxval=hi)  # noqa: E731
     r = region_xy - 1.0
     psi = u(ks[0], -jnp.pi, jnp.pi)
     x0 = jnp.array([u(ks[1], -r, r), u(jax.random.fold_in(ks[1], 1), -r, r), u(ks[2], 1.0, 2.5)])
     heading = jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
     v0 = u(ks[3], *cfg.speed) * heading + jnp.array([0.0, 0.0, u(ks[4], *cfg.climb)])
+    return psi, x0, v0
+
+
+def level_start(key: jax.Array, ks: jax.Array, params: DynamicsParams, cfg: RollSeedConfig,
+                region_xy: float) -> SystemState:
+    """Upright, level, the payload hanging, at ``start_draws``' place and velocity."""
+    del key
+    psi, x0, v0 = start_draws(ks, cfg, region_xy)
     return dyn.make_state(params, x0, v_q=v0, quat=so3.rot_to_quat(so3.rot_z(psi)))
 
 
