@@ -13,8 +13,9 @@ best of ``--repeats``; the input is not donated, as in training):
 - ``policy in the rollout``: the policy's forward pass, sample and log-prob on a rollout's
   observations, step by step, no env;
 - ``rollout``: ``Trainer.rollout`` (the two above together, with the episode bookkeeping);
-- ``GAE``: the value network on ``obs`` and ``final_obs`` and ``compute_gae``;
-- ``shuffles``: ``num_epochs`` permutations and gathers of the batch into minibatches;
+- ``GAE``: the value network on ``obs`` and ``final_obs`` (``ppo.bootstrap_values``) and ``compute_gae``;
+- ``shuffles``: ``num_epochs`` permutations (``ppo.permutation``) and gathers of the batch into
+  minibatches (``ppo.shuffled_minibatches``);
 - ``forward/backward``: ``num_epochs x num_minibatches`` gradients of the PPO loss on fixed
   minibatches (no optimiser step);
 - ``optimiser``: as many optax updates (clip + adam) on fixed gradients;
@@ -100,9 +101,9 @@ def profile(pcfg: ppo.PPOConfig, repeats: int, iterations_per_call: int, warm_it
             return acc + nets.dist.log_prob(dp, raw).sum(), raw
         return jax.lax.scan(body, jnp.zeros(()), (obs, jax.random.split(key, T)))
 
-    def gae(params, data):
-        value = nets.value(params, data.obs)
-        next_value = nets.value(params, data.final_obs)
+    def gae(params, data):  # as ppo.Trainer.update (one device)
+        value, next_value = ppo.bootstrap_values(lambda o: nets.value(params, o), data.obs, data.final_obs,
+                                                 data.done)
         return ppo.compute_gae(data.reward * pcfg.reward_scaling, value, next_value, data.done, data.truncation,
                                pcfg.gamma, pcfg.gae_lambda)
 
@@ -113,8 +114,7 @@ def profile(pcfg: ppo.PPOConfig, repeats: int, iterations_per_call: int, warm_it
 
     def shuffles(batch, key):
         def body(acc, k):
-            perm = jax.random.permutation(k, n)
-            mb = jax.tree_util.tree_map(lambda x: x[perm].reshape((M, n // M) + x.shape[1:]), batch)
+            mb = ppo.shuffled_minibatches(batch, ppo.permutation(k, n), M)  # as ppo.Trainer.update
             return acc + sum(jnp.sum(x[:, 0]) for x in jax.tree_util.tree_leaves(mb)), None
         return jax.lax.scan(body, jnp.zeros(()), jax.random.split(key, E))[0]
 

@@ -55,6 +55,62 @@ def test_gae_equals_python_loop_with_truncation_and_termination():
     assert adv[8, 3] == pytest.approx(reward[8, 3] + 0.97 * next_value[8, 3] - value[8, 3], abs=1e-5)
 
 
+def _rollout_with_ends(T, B, obs_size, ends, seed=0):
+    """obs (T, B, n), final_obs and done as the env contract gives them: final_obs_t ==
+    obs_{t+1} except at the (t, b) in ``ends``, where an episode ended (another observation)."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(T + 1, B, obs_size)).astype(np.float32)
+    final = obs[1:].copy()
+    done = np.zeros((T, B), np.float32)
+    for t, b in ends:
+        done[t, b] = 1.0
+        final[t, b] = rng.normal(size=obs_size)
+    return jnp.asarray(obs[:-1]), jnp.asarray(final), jnp.asarray(done)
+
+
+@pytest.mark.parametrize("n_ends", [0, 3, 40])  # none, compacted (cap = ceil(7 * 6 / 16) = 3), too many: direct
+def test_bootstrap_values_equal_the_value_of_every_final_observation(n_ends):
+    T, B, n = 8, 6, 5
+    cells = [(t, b) for t in range(T) for b in range(B)]
+    ends = [cells[i] for i in np.random.default_rng(1).permutation(len(cells))[:n_ends]]
+    obs, final, done = _rollout_with_ends(T, B, n, ends)
+    w = jnp.arange(1.0, n + 1.0)
+    value_fn = lambda o: jnp.tanh(o) @ w  # noqa: E731 (row by row)
+    value, next_value = jax.jit(lambda o, f, d: ppo.bootstrap_values(value_fn, o, f, d))(obs, final, done)
+    np.testing.assert_allclose(value, np.tanh(np.asarray(obs)) @ np.arange(1.0, n + 1.0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(next_value, np.tanh(np.asarray(final)) @ np.arange(1.0, n + 1.0), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 1000, 16384, 70001])  # 70,001: three radix passes
+def test_permutation_is_jax_random_permutation(n):
+    for seed in range(3):
+        key = jax.random.PRNGKey(seed)
+        np.testing.assert_array_equal(jax.jit(ppo.permutation, static_argnums=1)(key, n),
+                                      jax.random.permutation(key, n))
+
+
+def test_stable_argsort_u32_equals_numpy_stable_argsort_with_ties():
+    rng = np.random.default_rng(2)
+    for keys in (rng.integers(0, 50, 5000), rng.integers(0, 2 ** 32, 5000), np.full(7, 2 ** 32 - 1),
+                 rng.integers(0, 3, 70001) << 30):
+        keys = keys.astype(np.uint32)
+        np.testing.assert_array_equal(ppo.stable_argsort_u32(jnp.asarray(keys)), np.argsort(keys, kind="stable"))
+
+
+def test_shuffled_minibatches_equal_a_gather_per_leaf():
+    rng = np.random.default_rng(3)
+    n, m = 48, 4
+    tree = ({"obs": rng.normal(size=(n, 3, 2)).astype(np.float32), "lp": rng.normal(size=n).astype(np.float32),
+             "mask": rng.random(n) < 0.5, "step": np.arange(n, dtype=np.int32)}, None)
+    perm = rng.permutation(n)
+    got = ppo.shuffled_minibatches(jax.tree_util.tree_map(jnp.asarray, tree), jnp.asarray(perm), m)
+    want = jax.tree_util.tree_map(lambda x: x[perm].reshape((m, n // m) + x.shape[1:]), tree)
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
+    for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+
+
 def test_ppo_loss_equals_hand_computation():
     cfg = ppo.PPOConfig(num_envs=4, unroll_length=1, num_minibatches=1, clip_eps=0.2, value_coef=0.5,
                         entropy_coef=0.01, normalize_advantage=False,

@@ -48,6 +48,7 @@ Shapes: ``T = unroll_length``, ``B = num_envs``, ``N = T * B``, ``M = num_miniba
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -135,6 +136,98 @@ def compute_gae(reward: jax.Array, value: jax.Array, next_value: jax.Array, done
 
     _, advantage = jax.lax.scan(backward, jnp.zeros_like(value[0]), (delta, done), reverse=True)
     return advantage, advantage + value
+
+
+def bootstrap_values(value_fn, obs: jax.Array, final_obs: jax.Array, done: jax.Array,
+                     capacity_fraction: float = 1.0 / 16.0) -> tuple[jax.Array, jax.Array]:
+    """``(value, next_value)``, both ``(T, B)``: ``value[t] = V(obs_t)``, ``next_value[t] =
+    V(final_obs_t)``, for ``value_fn`` mapping ``(..., obs_size)`` to ``(...)`` row by row.
+
+    The env contract gives ``final_obs_t == obs_{t+1}`` where no episode ended at ``t``, so
+    ``value_fn`` runs on the ``T * B`` observations and the last step's ``B`` final ones, and
+    then only on the final observations of the steps where an episode ended, compacted into
+    ``ceil(capacity_fraction * (T - 1) * B)`` rows (on all of them, the old way, when more
+    ended). The same values as ``value_fn(final_obs)`` up to float rounding (XLA's dot rows
+    can depend on how many rows a dot has); about half the value net's work of the direct form
+    when episodes are long. Under ``vmap`` (``make_train`` over seeds) the ``cond`` becomes a
+    select that runs both branches: ~7 % more rows than the direct form.
+    """
+    T, B = done.shape
+    v = value_fn(jnp.concatenate([obs, final_obs[-1:]], axis=0))  # (T + 1, B)
+    value, shifted = v[:-1], v[1:]
+    n = (T - 1) * B
+    if n == 0:
+        return value, shifted
+    ended = done[:-1].reshape(n) > 0
+    fo = final_obs[:-1].reshape((n,) + final_obs.shape[2:])
+    inner = shifted[:-1].reshape(n)
+    cap = min(n, max(1, math.ceil(capacity_fraction * n)))
+
+    def compact():
+        idx = jnp.nonzero(ended, size=cap, fill_value=n)[0]
+        return inner.at[idx].set(value_fn(jnp.take(fo, idx, axis=0, mode="clip")), mode="drop")
+
+    def direct():
+        return jnp.where(ended, value_fn(fo), inner)
+
+    inner = jax.lax.cond(jnp.sum(ended.astype(jnp.int32)) <= cap, compact, direct)
+    return value, jnp.concatenate([inner.reshape(T - 1, B), shifted[-1:]], axis=0)
+
+
+def stable_argsort_u32(keys: jax.Array) -> jax.Array:
+    """``jnp.argsort(keys, stable=True)`` for ``keys (n,) uint32``, by an LSD radix sort whose
+    passes are single-operand sorts (XLA:CPU sorts one uint32 array ~5x faster than a
+    key-value pair): each pass sorts ``digit << b | position`` (``b`` bits hold a position
+    in ``[0, n)``, the digit the next ``32 - b`` bits of the key), which is unique, so the
+    order of equal digits is the previous pass's. Two passes up to n = 2^16, three up to 2^21."""
+    n = keys.shape[0]
+    pos_bits = max(1, (n - 1).bit_length())
+    if pos_bits > 31:
+        raise ValueError(f"stable_argsort_u32: {n} keys are more than 2^31")
+    digit_bits = 32 - pos_bits
+    position = jnp.arange(n, dtype=jnp.uint32)
+    order = None
+    for shift in range(0, 32, digit_bits):
+        digit = (keys >> shift) & jnp.uint32((1 << min(digit_bits, 32 - shift)) - 1)
+        if order is not None:
+            digit = digit[order]
+        ranked = (jax.lax.sort((digit << pos_bits) | position) & jnp.uint32((1 << pos_bits) - 1)).astype(jnp.int32)
+        order = ranked if order is None else order[ranked]
+    return order
+
+
+def permutation(key: jax.Array, n: int) -> jax.Array:
+    """The permutation ``jax.random.permutation(key, n)`` draws, element for element (its
+    rounds of 32-bit random sort keys, ``jax._src.random._shuffle``), with each round's stable
+    key-value sort done by ``stable_argsort_u32``: 3.5x faster for n = 16,384 on XLA:CPU."""
+    rounds = int(math.ceil(3 * math.log(max(1, n)) / math.log(2 ** 32 - 1)))
+    x = jnp.arange(n)
+    for _ in range(rounds):
+        key, subkey = jax.random.split(key)
+        x = x[stable_argsort_u32(jax.random.bits(subkey, (n,), jnp.uint32))]
+    return x
+
+
+def shuffled_minibatches(tree, perm: jax.Array, num_minibatches: int):
+    """Every leaf ``(n, ...)`` of ``tree`` reordered by ``perm (n,)`` and split into
+    ``(num_minibatches, n // num_minibatches, ...)``. The float32 leaves are gathered as one
+    packed ``(n, columns)`` matrix (one gather instead of one per leaf; the same numbers)."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    n = perm.shape[0]
+    split = lambda x: x.reshape((num_minibatches, n // num_minibatches) + x.shape[1:])  # noqa: E731
+    packed = [i for i, x in enumerate(leaves) if x.dtype == jnp.float32]
+    out = [None] * len(leaves)
+    if packed:
+        cols = [math.prod(leaves[i].shape[1:]) for i in packed]
+        flat = jnp.take(jnp.concatenate([leaves[i].reshape(n, -1) for i in packed], axis=1), perm, axis=0)
+        start = 0
+        for i, c in zip(packed, cols):
+            out[i] = split(flat[:, start:start + c].reshape((n,) + leaves[i].shape[1:]))
+            start += c
+    for i, x in enumerate(leaves):
+        if out[i] is None:
+            out[i] = split(jnp.take(x, perm, axis=0))
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 def ppo_loss(networks: Networks, params: PolicyParams, batch: Batch, config: PPOConfig
@@ -329,8 +422,11 @@ class Trainer:
         """GAE, then ``num_epochs`` x ``num_minibatches`` optax steps. Returns (params,
         opt_state, mean loss metrics)."""
         cfg, nets = self.config, self.networks
-        value = nets.value(params, data.obs)
-        next_value = nets.value(params, data.final_obs)
+        if self.mesh is None or self.mesh.size == 1:
+            value, next_value = bootstrap_values(lambda o: nets.value(params, o), data.obs, data.final_obs,
+                                                 data.done)
+        else:  # the compaction would gather across devices: the direct form
+            value, next_value = nets.value(params, data.obs), nets.value(params, data.final_obs)
         advantage, target = compute_gae(data.reward * cfg.reward_scaling, value, next_value, data.done,
                                         data.truncation, cfg.gamma, cfg.gae_lambda)
         batch = Batch(obs=data.obs, raw_action=data.raw_action, log_prob=data.log_prob,
@@ -367,10 +463,8 @@ class Trainer:
             return (optax.apply_updates(weights, updates), opt_state), metrics
 
         def epoch_step(carry, key_epoch):
-            perm = jax.random.permutation(key_epoch, n)
-            minibatches = jax.tree_util.tree_map(
-                lambda x: x[perm].reshape((cfg.num_minibatches, n // cfg.num_minibatches) + x.shape[1:]),
-                (batch, labels))
+            perm = permutation(key_epoch, n)
+            minibatches = shuffled_minibatches((batch, labels), perm, cfg.num_minibatches)
             minibatches = self._constrain(minibatches, 1)
             return jax.lax.scan(minibatch_step, carry, minibatches)
 
