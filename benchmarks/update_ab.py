@@ -14,6 +14,8 @@ how many rows a dot has and which dots it merges).
 
     .venv/bin/python benchmarks/update_ab.py                        # default preset's settings
     .venv/bin/python benchmarks/update_ab.py --preset aster         # the aster preset's env
+    .venv/bin/python benchmarks/update_ab.py --num-envs 4096 --minibatches 4 --epochs 5 --iters-per-call 2
+    .venv/bin/python benchmarks/update_ab.py --curves 600             # learning curves, seeds 0 and 1
     .venv/bin/python benchmarks/update_ab.py --num-envs 32 --rounds 2 --check-iters 4   # a quick try
 """
 
@@ -92,10 +94,20 @@ def digest(tree) -> str:
     return h.hexdigest()[:16]
 
 
+def settings(args):
+    """The preset's config and its PPO config with the command line's overrides."""
+    cfg = C.preset(args.preset)
+    over = {k: v for k, v in (("num_envs", args.num_envs), ("num_minibatches", args.minibatches),
+                              ("num_epochs", args.epochs)) if v is not None}
+    return cfg, dataclasses.replace(cfg.ppo, **over)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="default", help="whose env and PPO settings (default: %(default)s)")
     ap.add_argument("--num-envs", type=int, default=None, help="override ppo.num_envs")
+    ap.add_argument("--minibatches", type=int, default=None, help="override ppo.num_minibatches")
+    ap.add_argument("--epochs", type=int, default=None, help="override ppo.num_epochs")
     ap.add_argument("--iters-per-call", type=int, default=5)
     ap.add_argument("--rounds", type=int, default=6, help="alternating timed calls per trainer")
     ap.add_argument("--warm-iters", type=int, default=10, help="training iterations before timing")
@@ -109,8 +121,7 @@ def main(argv=None) -> int:
     if args.curves:
         return curves(args)
 
-    cfg = C.preset(args.preset)
-    pcfg = cfg.ppo if args.num_envs is None else dataclasses.replace(cfg.ppo, num_envs=args.num_envs)
+    cfg, pcfg = settings(args)
     if pcfg.desired_kl > 0.0 or pcfg.expert_coef > 0.0:
         raise SystemExit("update_ab.py: the reference update has no adaptive learning rate or expert")
     env = AsterEnv(cfg.env)
@@ -170,8 +181,7 @@ def curves(args) -> int:
     """Learning curves of the reference and the new update from the same seeds: mean of each
     metric over windows of 50 iterations; the difference new - reference beside the spread
     between the seeds (the criterion of issue 38 for a change of the arithmetic)."""
-    cfg = C.preset(args.preset)
-    pcfg = cfg.ppo if args.num_envs is None else dataclasses.replace(cfg.ppo, num_envs=args.num_envs)
+    cfg, pcfg = settings(args)
     env = AsterEnv(cfg.env)
     chunk = 50
     out = {}
