@@ -73,12 +73,18 @@ def summary(run: Path) -> str:
 
 
 def figure(runs, path: Path) -> None:
-    """One colour per arm (the baseline black), seed 0 solid, seed 1 dashed; the legend names arms."""
+    """One colour per arm (the baseline black), an arm's first seed solid, its others dashed
+    (seeds 0 and 1 for the screens, 2 and 3 for the preset runs); the legend names arms."""
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     arms = sorted({name(run).rsplit("-s", 1)[0] for run in runs}, key=lambda a: (a != "baseline", a))
     colours = {a: ("black" if a == "baseline" else plt.cm.tab10(i % 10)) for i, a in enumerate(arms)}
+    first = {}
     for run in runs:
         arm, _, seed = name(run).rpartition("-s")
+        first[arm] = min(first.get(arm, seed), seed, key=int)
+    for run in runs:
+        arm, _, seed = name(run).rpartition("-s")
+        seed = "0" if seed == first[arm] else "1"
         ev = evaluated(rows(run))
         x = [float(r["env_steps"]) for r in ev]
         kw = dict(color=colours[arm], ls="-" if seed == "0" else "--", lw=1.3,
@@ -92,7 +98,7 @@ def figure(runs, path: Path) -> None:
         ax.set_xlabel("env-steps")
         ax.grid(alpha=0.3)
     fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=len(arms), fontsize=8,
-               frameon=False, title="arm (seed 0 solid, seed 1 dashed)", title_fontsize=8)
+               frameon=False, title="arm (first seed solid, second dashed)", title_fontsize=8)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
     fig.savefig(path, dpi=110)
 
