@@ -59,7 +59,7 @@ def main(n: int, wide: bool = False, late: bool = False, turn: bool = False):
         cosb = jnp.dot(dxy, vxy) / jnp.maximum(jnp.linalg.norm(dxy) * jnp.linalg.norm(vxy), 1e-6)
         return dict(turn_dist=turn_dist, seed_dist=jnp.linalg.norm(dxy), bearing=jnp.degrees(jnp.arccos(jnp.clip(cosb, -1, 1))), feasible=f["feasible"], tilt_seed=tilt[i], lead=f["t_end"] - i, zlB=zlB,
                     speed=jnp.linalg.norm(s_end.v_q), gate_z=f["gate_pos"][2], roll_steps=f["rolled_at"] - f["n_pre"],
-                    taut=s_end.taut, passed=passed)
+                    taut=s_end.taut, passed=passed, vz=s_end.v_q[2])
 
     out = {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(0), n)).items()}
     f = out["feasible"]
@@ -72,6 +72,14 @@ def main(n: int, wide: bool = False, late: bool = False, turn: bool = False):
           f"before the gate (horizontal); gate speed {np.percentile(out['speed'][f], [10, 50, 90]).round(1)} m/s; "
           f"gate height {np.percentile(out['gate_z'][f], [10, 50, 90]).round(2)} m; payload below the rotor plane at the gate "
           f"{np.mean(out['zlB'][f] < 0):.2f}, cable taut {np.mean(out['taut'][f]):.2f}; open-loop replay passes {np.mean(out['passed'][f]):.3f}")
+    # the vertical speed at the gate by the gate's height (after_gate.py: what a policy's pass looks like)
+    cells = []
+    for lo, hi in ((0.5, 1.0), (1.0, 1.5), (1.5, 2.0), (2.0, 3.2)):
+        b = f & (out["gate_z"] >= lo) & (out["gate_z"] < hi)
+        if b.sum():
+            cells.append(f"{lo}-{hi} m ({b.sum() / f.sum() * 100:.0f} %): "
+                         + "/".join(f"{v:+.1f}" for v in np.percentile(out["vz"][b], [10, 50, 90])))
+    print("  v_z at the gate [m/s] p10/p50/p90 by gate height: " + "; ".join(cells))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,101 @@
+"""What follows an inverted gate in the training env (issue 35): each inverted traversal of a
+policy flown in its run's training env, by the gate's height, with what came next (the next
+gate passed, the quadrotor or the payload on the floor, another crash, a stall, the time
+limit). The training-side twin of ``after_inverted.py`` (the protocol's tracks).
+
+    .venv/bin/python experiments/inverted/after_gate.py RUN_OR_POLICY [--mean] [--steps T]
+
+``--mean``: the deterministic action (tanh of the mean, as deployed) instead of the training's
+stochastic one. 512 envs x T steps (default 1500). Also printed: the height distribution of
+the inverted gates passed, against the protocol's (uniform in the sampler's [0.5, 3.0] m).
+"""
+import argparse
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from aster_jax import networks, rundir
+from aster_jax.env import AsterEnv
+
+BINS = (0.5, 1.0, 1.5, 2.0, 3.01)
+NAMES = ("next gate passed", "quad_ground", "payload_ground", "other crash", "stall", "time limit")
+
+
+def rollout(sp, env, num_envs, steps, mean, key):
+    nets = networks.make_networks(sp.policy.network)
+    params = sp.policy.params
+
+    def one(c, k):
+        st, pend_z, pend_first, pend_vz = c
+        s0 = st.pipeline_state
+        if mean:
+            act = nets.deterministic_action(params, st.obs)
+        else:
+            act = jnp.tanh(nets.dist.sample_no_postprocessing(nets.dist_params(params, st.obs), k))
+        out = jax.vmap(env.step)(st, act)
+        m = out.metrics
+        trav, done = m["traversals"] > 0, out.done > 0
+        code = jnp.where(trav, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(
+            m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5)))))
+        ended = jnp.isfinite(pend_z) & (trav | done)
+        rec = jnp.stack([jnp.where(ended, pend_z, jnp.nan), jnp.where(ended, code, -1.0), pend_first, pend_vz], -1)
+        inv = m["inverted_traversals"] > 0
+        new_z = jnp.where(inv & ~done, s0.wp_pos[:, 0, 2], jnp.nan)  # a done step opens no record
+        pend_z = jnp.where(ended | done, jnp.nan, pend_z)
+        pend_z = jnp.where(inv & ~done, new_z, pend_z)
+        pend_first = jnp.where(inv, (s0.n_traversed == 0).astype(jnp.float32), pend_first)
+        pend_vz = jnp.where(inv, s0.sys.v_q[:, 2], pend_vz)
+        passed_inv = jnp.where(inv, s0.wp_pos[:, 0, 2], jnp.nan)
+        return (out, pend_z, pend_first, pend_vz), (rec, passed_inv)
+
+    k0, k1 = jax.random.split(key)
+    st = jax.vmap(env.reset)(jax.random.split(k0, num_envs))
+    c = (st, jnp.full(num_envs, jnp.nan), jnp.zeros(num_envs), jnp.zeros(num_envs))
+    _, (rec, passed) = jax.jit(lambda c, ks: jax.lax.scan(one, c, ks))(c, jax.random.split(k1, steps))
+    rec = np.asarray(rec).reshape(-1, 4)
+    passed = np.asarray(passed).ravel()
+    return rec[np.isfinite(rec[:, 0])], passed[np.isfinite(passed)]
+
+
+def main(argv) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("policy")
+    ap.add_argument("--mean", action="store_true")
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--envs", type=int, default=512)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    sp = rundir.open_policy(a.policy)
+    env = AsterEnv(sp.env_config)
+    rec, passed = rollout(sp, env, a.envs, a.steps, a.mean, jax.random.PRNGKey(a.seed))
+    print(f"{a.policy}: {'mean' if a.mean else 'stochastic'} actions, {a.envs} envs x {a.steps} steps, "
+          f"{len(passed)} inverted gates passed, {len(rec)} with an outcome after them")
+    hist = np.histogram(passed, BINS)[0]
+    width = np.diff(BINS)
+    print("  inverted gates passed by height: " + ", ".join(
+        f"{lo:.1f}-{hi:.1f} m {n / len(passed) * 100:.0f} % (protocol {w / 2.5 * 100:.0f} %)"
+        for lo, hi, n, w in zip(BINS[:-1], BINS[1:], hist, width)))
+    print("| gate height | after it: " + " | ".join(NAMES) + " | n |")
+    print("|---|" + "---|" * (len(NAMES) + 1))
+    for lo, hi in zip(BINS[:-1], BINS[1:]):
+        b = rec[(rec[:, 0] >= lo) & (rec[:, 0] < hi)]
+        if len(b):
+            print(f"| {lo:.1f}-{min(hi, 3.0):.1f} m | " + " | ".join(f"{np.mean(b[:, 1] == k) * 100:.0f} %"
+                                                        for k in range(len(NAMES))) + f" | {len(b)} |")
+    print("  vertical speed at the inverted gate [m/s], p10/p50/p90, next gate passed / missed:")
+    for lo, hi in zip(BINS[:-1], BINS[1:]):
+        b = rec[(rec[:, 0] >= lo) & (rec[:, 0] < hi)]
+        ok, bad = b[b[:, 1] == 0, 3], b[b[:, 1] != 0, 3]
+        q = lambda x: "/".join(f"{v:+.2f}" for v in np.percentile(x, [10, 50, 90])) if len(x) else "-"  # noqa: E731
+        print(f"    {lo:.1f}-{min(hi, 3.0):.1f} m: {q(ok)} ({len(ok)}) / {q(bad)} ({len(bad)})")
+    for first, label in ((1.0, "seeded first gate"), (0.0, "a later gate")):
+        b = rec[rec[:, 2] == first]
+        if len(b):
+            print(f"  after {label}: {len(b)}, next gate passed {np.mean(b[:, 1] == 0) * 100:.0f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
