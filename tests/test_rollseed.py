@@ -69,3 +69,16 @@ def test_training_resets_start_on_roll_seeds_where_feasible_and_only_with_a_shar
     off = reset(dataclasses.replace(CFG, roll_seed=RollSeedConfig(share=0.0)))
     assert not np.any(np.asarray(off.is_hdss))  # hover-only without the share
     np.testing.assert_array_equal(np.asarray(off.sys.x_q[~roll]), np.asarray(s.sys.x_q[~roll]))  # the same fallback
+
+
+def test_roll_action_hook_replaces_the_roll_and_coast_commands_and_none_changes_nothing(flights):
+    keys = jax.random.split(jax.random.PRNGKey(11), N)[:16]
+    fly = lambda hook: jax.tree.map(np.asarray, jax.jit(jax.vmap(  # noqa: E731
+        lambda k: rollseed.roll_flight(k, P, CFG.roll_seed, LO, HI, CFG.sampler.region_xy, roll_action=hook)))(keys))
+    same = fly(lambda key, params, sys, a, rolled: a)
+    np.testing.assert_array_equal(same["states"].x_q, flights["states"].x_q[:16])
+    np.testing.assert_array_equal(same["actions"], flights["actions"][:16])
+    # no rate command after the hover steps: nothing rolls, so no draw is feasible
+    still = fly(lambda key, params, sys, a, rolled: a.at[1:].set(0.0))
+    assert np.all(still["rolled_at"] == -1) and not np.any(still["feasible"])
+    assert np.all(still["actions"][:, :, 1:] == 0.0)

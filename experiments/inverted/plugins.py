@@ -222,6 +222,46 @@ class RollSeedEnv(AsterEnv):
         return hover
 
 
+class LevelRollEnv(RollSeedEnv):
+    """Roll seeds that pass their gate level (``after_gate.py``: the from-scratch policies dive
+    through inverted gates, -2.4 m/s median at the low gates they then crash after, the shipped
+    policy passes them at -0.04 m/s; ``RollSeedEnv``'s seeds, the preset's, pass theirs at
+    -5.1 ... -3.0 m/s because a half-roll at constant thrust turns the thrust from up to down
+    and so loses ~3 m/s). Here the thrust follows the tilt: ``first`` (normalised, drawn per
+    candidate) until the body passes 90 deg, then ``second`` through the rest of the roll and
+    the coast (0-4 steps, not 0-12), so the first half climbs what the second half falls; the
+    flight before the roll climbs at 0-2 m/s. ``z0``: the start's height
+    range (the package's 1.0-2.5 m; a level pass ends near the height it started at, so low
+    gates need low starts)."""
+
+    def __init__(self, config=None, track=None, first=(0.7, 1.0), second=(-0.7, 0.0), z0=(0.55, 2.0), **kw):
+        kw.setdefault("vz", (0.0, 2.0))  # the climb before the roll
+        kw.setdefault("n_post", (0, 4))  # a shorter coast (inverted, thrust down) before the gate
+        super().__init__(config, track, **kw)
+        self.first, self.second = tuple(first), tuple(second)
+        self.z0 = None if z0 is None else tuple(z0)
+
+    def _level_start(self, key, ks, params):
+        del key
+        psi, x0, v0 = rollseed.start_draws(ks, self.cfg.roll_seed, self.cfg.sampler.region_xy)
+        x0 = x0.at[2].set(jax.random.uniform(jax.random.fold_in(ks[2], 7), (), minval=self.z0[0], maxval=self.z0[1]))
+        return dyn.make_state(params, x0, v_q=v0, quat=so3.rot_to_quat(so3.rot_z(psi)))
+
+    def _roll_action(self, key, params, sys, a, rolled):
+        del params, rolled
+        k1, k2 = jax.random.split(jax.random.fold_in(key, 0x1E7E1))
+        hi = jax.random.uniform(k1, (), minval=self.first[0], maxval=self.first[1])
+        lo = jax.random.uniform(k2, (), minval=self.second[0], maxval=self.second[1])
+        upright = so3.quat_to_rot(sys.quat)[2, 2] > 0.0
+        return a.at[0].set(jnp.where(upright, hi, lo))
+
+    def _variant(self) -> dict:
+        out = dict(super()._variant(), roll_action=self._roll_action)
+        if self.z0 is not None:
+            out["start"] = self._level_start
+        return out
+
+
 class RollSeedStallCostEnv(StallCostEnv, RollSeedEnv):
     """``RollSeedEnv`` with ``StallCostEnv``'s price of a stall (what an immediate crash costs)."""
 

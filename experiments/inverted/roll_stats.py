@@ -2,11 +2,12 @@
 where seeds start (tilt), how far before the gate, the payload at the gate, and whether the
 recorded open-loop commands, flown from the seed through the env's own step, pass the gate.
 
-    .venv/bin/python experiments/inverted/roll_stats.py [N] [--wide] [--late] [--turn]
+    .venv/bin/python experiments/inverted/roll_stats.py [N] [--wide] [--late] [--turn] [--level]
 
 ``--wide``: the variant whose flight before the roll is not level and still (``WIDE``);
 ``--late``: the roll ends at the gate (``LATE``); ``--turn``: ``plugins.TurnRollSeedEnv``
-(a banked turn before the roll).
+(a banked turn before the roll); ``--level``: ``plugins.LevelRollEnv`` (the thrust cut where
+the body passes 90 deg, so that the gate is passed level).
 """
 
 import sys
@@ -28,9 +29,10 @@ WIDE = dict(tilt0_deg=30.0, cable0_deg=30.0, swing0=2.0, pre_rate=0.3, pre_thrus
 LATE = dict(n_post=(0, 2), thrust=(0.3, 0.9))  # screen.py's rolllate60
 
 
-def main(n: int, wide: bool = False, late: bool = False, turn: bool = False):
+def main(n: int, wide: bool = False, late: bool = False, turn: bool = False, level: bool = False):
     cfg = EnvConfig()
-    env = (plugins.TurnRollSeedEnv if turn else plugins.RollSeedEnv)(cfg, **(WIDE if wide else {}), **(LATE if late else {}))
+    kind = plugins.TurnRollSeedEnv if turn else plugins.LevelRollEnv if level else plugins.RollSeedEnv
+    env = kind(cfg, **(WIDE if wide else {}), **(LATE if late else {}))
 
     def one(k):
         k_p, k_f, k_i = jax.random.split(k, 3)
@@ -64,7 +66,7 @@ def main(n: int, wide: bool = False, late: bool = False, turn: bool = False):
     out = {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(0), n)).items()}
     f = out["feasible"]
     p = lambda k: "/".join(f"{v:.0f}" for v in np.percentile(out[k][f], [10, 50, 90]))  # noqa: E731
-    print(f"roll seeds{' (wide)' if wide else ''}{' (late)' if late else ''}{' (turn)' if turn else ''}, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
+    print(f"roll seeds{' (wide)' if wide else ''}{' (late)' if late else ''}{' (turn)' if turn else ''}{' (level)' if level else ''}, {n} candidates: feasible {f.mean():.2f}; of the feasible: seed tilt p10/p50/p90 {p('tilt_seed')} deg, "
           f"share < 90 deg {np.mean(out['tilt_seed'][f] < 90):.2f}; steps before the gate {p('lead')}; "
           f"roll steps {p('roll_steps')}; at the seed: horizontal distance to the gate "
           f"{np.percentile(out['seed_dist'][f], [10, 50, 90]).round(2)} m, gate bearing from the velocity {p('bearing')} deg; "
@@ -84,4 +86,5 @@ def main(n: int, wide: bool = False, late: bool = False, turn: bool = False):
 
 if __name__ == "__main__":
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
-    main(int(args[0]) if args else 2000, "--wide" in sys.argv, "--late" in sys.argv, "--turn" in sys.argv)
+    main(int(args[0]) if args else 2000, "--wide" in sys.argv, "--late" in sys.argv, "--turn" in sys.argv,
+         "--level" in sys.argv)

@@ -117,6 +117,11 @@ ARMS = {
     # and no from-scratch policy passes one (aster at 2e8 ends 288 and 311 of 1000 tracks
     # there); 20 % of the composite resets start as the protocol does, before an inverted gate
     "aster-hoverinv20": (ASTER, lambda cfg: plugins.HoverStartEnv(cfg, share=0.2, p_inverted=1.0)),
+    # the pass itself: from scratch the policy dives through its inverted gates and then hits the
+    # floor after the low ones (results/screening.md, "What follows an inverted gate"); the roll
+    # seeds dive too. Here the roll seeds' thrust is cut where the body passes 90 deg, so that
+    # they pass their gate level (plugins.LevelRollEnv; roll_stats.py --level)
+    "aster-levelroll": (ASTER, lambda cfg: plugins.LevelRollEnv(cfg, share=0.6)),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),

@@ -44,6 +44,8 @@ GATE_HEIGHT = (0.5, 3.2)  # m, the gate's height range
 StartFn = Callable[[jax.Array, jax.Array, DynamicsParams], SystemState]
 # (key of the candidate, params, state, hover action) -> the action of a step before the roll
 PreActionFn = Callable[[jax.Array, DynamicsParams, SystemState, jax.Array], jax.Array]
+# (key of the candidate, params, state, the roll's (or coast's) action, rolled) -> the action flown
+RollActionFn = Callable[[jax.Array, DynamicsParams, SystemState, jax.Array, jax.Array], jax.Array]
 
 
 def start_draws(ks: jax.Array, cfg: RollSeedConfig, region_xy: float):
@@ -69,11 +71,11 @@ def level_start(key: jax.Array, ks: jax.Array, params: DynamicsParams, cfg: Roll
 
 def roll_flight(key: jax.Array, params: DynamicsParams, cfg: RollSeedConfig, lo, hi, region_xy: float,
                 start: Optional[StartFn] = None, pre_action: Optional[PreActionFn] = None,
-                n_steps: int = N_STEPS) -> dict:
+                n_steps: int = N_STEPS, roll_action: Optional[RollActionFn] = None) -> dict:
     """One candidate: ``dict(states (N+1,) SystemState, actions (N, 4), t_end, gate_pos (3,),
-    gate_rot (3, 3), feasible, rolled_at, n_pre)``, N = ``n_steps``. ``start`` and
-    ``pre_action`` replace the level start and the hover command before the roll (an
-    experiment's variants)."""
+    gate_rot (3, 3), feasible, rolled_at, n_pre)``, N = ``n_steps``. ``start``, ``pre_action``
+    and ``roll_action`` replace the level start, the hover command before the roll and the
+    roll's and coast's constant commands (an experiment's variants)."""
     ks = jax.random.split(key, 9)
     u = lambda k, lo_, hi_: jax.random.uniform(k, (), minval=lo_, maxval=hi_)  # noqa: E731
     sys0 = level_start(key, ks, params, cfg, region_xy) if start is None else start(key, ks, params)
@@ -91,7 +93,10 @@ def roll_flight(key: jax.Array, params: DynamicsParams, cfg: RollSeedConfig, lo,
     def body(carry, t):
         sys, rolled_at = carry
         rolled = rolled_at >= 0
-        a = jnp.where(t < n_pre, pre(key, params, sys, hover), jnp.where(rolled, coast_a, roll_a))
+        a_roll = jnp.where(rolled, coast_a, roll_a)
+        if roll_action is not None:
+            a_roll = roll_action(key, params, sys, a_roll, rolled)
+        a = jnp.where(t < n_pre, pre(key, params, sys, hover), a_roll)
         sys1 = dyn.step(params, sys, a)
         now = (t >= n_pre) & ~rolled & (so3.quat_to_rot(sys1.quat)[2, 2] < cos_turned)
         return (sys1, jnp.where(now, t + 1, rolled_at)), (sys1, a)
@@ -119,7 +124,7 @@ def roll_flight(key: jax.Array, params: DynamicsParams, cfg: RollSeedConfig, lo,
 def roll_seed(key: jax.Array, params: DynamicsParams, cfg: RollSeedConfig, lo, hi, region_xy: float, **variant):
     """``(sys, prev_action, gate_pos, gate_rot, feasible, index)``: a seed at a uniform step
     ``index`` of a candidate flight, from its start to ``min_lead`` steps before the gate
-    (``variant``: ``roll_flight``'s ``start``, ``pre_action``, ``n_steps``)."""
+    (``variant``: ``roll_flight``'s ``start``, ``pre_action``, ``n_steps``, ``roll_action``)."""
     k_f, k_i = jax.random.split(key)
     f = roll_flight(k_f, params, cfg, lo, hi, region_xy, **variant)
     i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - cfg.min_lead, 0) + 1)
