@@ -6,11 +6,13 @@ limit). The training-side twin of ``after_inverted.py`` (the protocol's tracks).
     .venv/bin/python experiments/inverted/after_gate.py RUN_OR_POLICY [--mean] [--steps T]
 
 ``--mean``: the deterministic action (tanh of the mean, as deployed) instead of the training's
-stochastic one. 512 envs x T steps (default 1500). Also printed: the height distribution of
+stochastic one; ``--arm ARM``: the training env of a ``screen.py`` arm (a plug-in env) instead
+of the package's env of the run's config. 512 envs x T steps (default 1500). Also printed: the height distribution of
 the inverted gates passed, against the protocol's (uniform in the sampler's [0.5, 3.0] m).
 """
 import argparse
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -66,11 +68,17 @@ def main(argv) -> int:
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--envs", type=int, default=512)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--arm", default=None, help="a screen.py arm whose env to fly in")
     a = ap.parse_args(argv)
     sp = rundir.open_policy(a.policy)
-    env = AsterEnv(sp.env_config)
+    if a.arm:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from screen import ARMS
+        env = ARMS[a.arm][1](sp.env_config)
+    else:
+        env = AsterEnv(sp.env_config)
     rec, passed = rollout(sp, env, a.envs, a.steps, a.mean, jax.random.PRNGKey(a.seed))
-    print(f"{a.policy}: {'mean' if a.mean else 'stochastic'} actions, {a.envs} envs x {a.steps} steps, "
+    print(f"{a.policy}{' in ' + a.arm if a.arm else ''}: {'mean' if a.mean else 'stochastic'} actions, {a.envs} envs x {a.steps} steps, "
           f"{len(passed)} inverted gates passed, {len(rec)} with an outcome after them")
     hist = np.histogram(passed, BINS)[0]
     width = np.diff(BINS)
