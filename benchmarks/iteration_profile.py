@@ -17,7 +17,8 @@ best of ``--repeats``; the input is not donated, as in training):
 - ``shuffles``: ``num_epochs`` permutations (``ppo.permutation``) and gathers of the batch into
   minibatches (``ppo.shuffled_minibatches``);
 - ``forward/backward``: ``num_epochs x num_minibatches`` gradients of the PPO loss on fixed
-  minibatches (no optimiser step);
+  minibatches (``ppo.ppo_loss_grad``, over ``ppo.row_blocks`` row blocks as in training; no
+  optimiser step);
 - ``optimiser``: as many optax updates (clip + adam) on fixed gradients;
 - ``update``: ``Trainer.update`` (GAE, shuffles, gradients and optimiser together);
 - ``iteration``: ``Trainer.iteration_step`` (rollout + update + observation statistics);
@@ -121,12 +122,11 @@ def profile(pcfg: ppo.PPOConfig, repeats: int, iterations_per_call: int, warm_it
     minibatches = jax.tree_util.tree_map(lambda x: x.reshape((M, n // M) + x.shape[1:]), batch)
     weights = ppo._weights(state.params)
 
-    def grads_only(weights, minibatches):
-        def loss(w, b):
-            return ppo.ppo_loss(nets, ppo._with_weights(state.params, w), b, pcfg)
+    blocks = ppo.row_blocks(n // M)  # as ppo.Trainer.update (one device)
 
+    def grads_only(weights, minibatches):
         def body(acc, mb):
-            g, _ = jax.grad(loss, has_aux=True)(weights, mb)
+            g, _ = ppo.ppo_loss_grad(nets, ppo._with_weights(state.params, weights), mb, pcfg, blocks)
             return jax.tree_util.tree_map(jnp.add, acc, g), None
 
         def epoch(acc, _):

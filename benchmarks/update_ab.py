@@ -7,7 +7,9 @@ The reference (``DirectTrainer``) is ``ppo.Trainer`` with ``update`` as it was a
 same permutation by single-operand radix passes) and ``ppo.shuffled_minibatches`` (the float
 leaves packed, one gather). "new" is ``ppo.Trainer`` as it is now: the shuffle and
 ``ppo.bootstrap_values`` (``final_obs_t == obs_{t+1}`` where no episode ended, so the value net
-runs on the final observations only where one did, compacted). Both start from the same state; after ``--check-iters``
+runs on the final observations only where one did, compacted) and, above ``ppo.GRAD_BLOCK_ROWS``
+rows per minibatch, each minibatch's gradient summed over row blocks (``ppo.ppo_loss_grad``);
+"unblocked" is ``ppo.Trainer`` without the row blocks. All start from the same state; after ``--check-iters``
 iterations the parameters are compared (sha256 printed): the shuffle alone ("shuffle") must
 keep every number; the value rows ("new") differ by float rounding (XLA's dot rows depend on
 how many rows a dot has and which dots it merges).
@@ -16,6 +18,7 @@ how many rows a dot has and which dots it merges).
     .venv/bin/python benchmarks/update_ab.py --preset aster         # the aster preset's env
     .venv/bin/python benchmarks/update_ab.py --num-envs 4096 --minibatches 4 --epochs 5 --iters-per-call 2
     .venv/bin/python benchmarks/update_ab.py --curves 600             # learning curves, seeds 0 and 1
+    ... --num-envs 4096 --minibatches 4 --epochs 5 --curves 50       # the recipe's (windows of 50)
     .venv/bin/python benchmarks/update_ab.py --num-envs 32 --rounds 2 --check-iters 4   # a quick try
 """
 
@@ -87,6 +90,12 @@ class ShuffleTrainer(DirectTrainer):
     fast_shuffle = True
 
 
+class UnblockedTrainer(ppo.Trainer):
+    """``ppo.Trainer`` without the row blocks of a minibatch's gradient (changes 1-3 only)."""
+
+    grad_block_rows = 1 << 30
+
+
 def digest(tree) -> str:
     h = hashlib.sha256()
     for x in jax.tree_util.tree_leaves(tree):
@@ -126,7 +135,7 @@ def main(argv=None) -> int:
         raise SystemExit("update_ab.py: the reference update has no adaptive learning rate or expert")
     env = AsterEnv(cfg.env)
     trainers = {"reference": DirectTrainer(pcfg, env), "shuffle": ShuffleTrainer(pcfg, env),
-                "new": ppo.Trainer(pcfg, env)}
+                "unblocked": UnblockedTrainer(pcfg, env), "new": ppo.Trainer(pcfg, env)}
     print(f"preset {args.preset}: {pcfg.num_envs} envs x {pcfg.unroll_length} steps, {pcfg.num_minibatches} "
           f"minibatches x {pcfg.num_epochs} epochs; {jax.devices()[0].device_kind}", flush=True)
 
@@ -194,6 +203,8 @@ def curves(args) -> int:
                 state, m = tr.run(state, chunk)
                 rows.append({k: float(np.mean(np.asarray(m[k]))) for k in CURVE_KEYS if k in m})
             out[f"{name}/{seed}"] = rows
+            if not rows:
+                raise SystemExit(f"--curves {args.curves}: fewer than one window of {chunk} iterations")
             print(f"{name} seed {seed}: {time.perf_counter() - t0:.0f} s; " + ", ".join(
                 f"{k} {rows[-1][k]:.3f}" for k in rows[-1]), flush=True)
     steps = pcfg.num_envs * pcfg.unroll_length * chunk

@@ -146,6 +146,38 @@ def test_ppo_loss_equals_hand_computation():
     assert float(m["loss/clip_fraction"]) == pytest.approx(0.75)  # 0.5, 1.5, 0.7 lie outside [0.8, 1.2]
 
 
+def test_row_blocks_cut_large_minibatches_into_equal_blocks_of_at_most_the_block_rows():
+    assert ppo.row_blocks(2048) == 1 and ppo.row_blocks(4096) == 1  # the default preset: unblocked
+    assert ppo.row_blocks(32768) == 8 and ppo.row_blocks(8192) == 2  # the recipe's: 8 x 4096
+    assert ppo.row_blocks(12288) == 3 and ppo.row_blocks(6000, 4096) == 2  # 3 x 4096, 2 x 3000
+    assert ppo.row_blocks(4099, 4096) == 1  # 4099 = 4099 x 1: blocks would be tiny, so none
+
+
+@pytest.mark.parametrize("normalize", [True, False])
+def test_blocked_minibatch_gradient_equals_the_gradient_of_ppo_loss(normalize):
+    cfg = ppo.PPOConfig(num_envs=4, unroll_length=1, num_minibatches=1, value_coef=0.5, entropy_coef=0.01,
+                        normalize_advantage=normalize,
+                        network=NetworkConfig(observation_size=3, action_size=2, hidden_sizes=(8,)))
+    nets = make_networks(cfg.network)
+    params = nets.init(jax.random.PRNGKey(2))
+    rng = np.random.default_rng(4)
+    n = 96
+    f = lambda *shape: jnp.asarray(rng.normal(size=shape), jnp.float32)  # noqa: E731
+    batch = ppo.Batch(obs=f(n, 3), raw_action=f(n, 2), log_prob=f(n) - 2.0, advantage=3.0 * f(n) + 1.0, target=f(n))
+    want_g, want_m = jax.grad(lambda w: ppo.ppo_loss(nets, ppo._with_weights(params, w), batch, cfg),
+                              has_aux=True)(ppo._weights(params))
+    one_g, one_m = ppo.ppo_loss_grad(nets, params, batch, cfg, blocks=1)
+    got_g, got_m = jax.jit(lambda p, b: ppo.ppo_loss_grad(nets, p, b, cfg, blocks=4))(params, batch)
+    for a, b, c in zip(jax.tree_util.tree_leaves(got_g), jax.tree_util.tree_leaves(want_g),
+                       jax.tree_util.tree_leaves(one_g)):
+        np.testing.assert_array_equal(c, b)  # one block is ppo_loss's gradient itself
+        np.testing.assert_allclose(a, b, rtol=2e-5, atol=1e-7)  # four: another summation order
+    assert set(got_m) == set(want_m)
+    for k in want_m:
+        assert float(got_m[k]) == pytest.approx(float(want_m[k]), rel=1e-5, abs=1e-7), k
+        assert float(one_m[k]) == float(want_m[k]), k
+
+
 def _point_mass(**ppo_overrides):
     """The point-mass test task (tests/point_mass.py) and its PPO settings with ``ppo_overrides``."""
     return dataclasses.replace(ppo_config(), **ppo_overrides), PointMassEnv()

@@ -13,6 +13,11 @@ Usage::
     state = trainer.init(key)
     state, metrics = trainer.run(state, n)               # n iterations per compiled call
 
+A minibatch of more than ``GRAD_BLOCK_ROWS`` rows (the recipe's 32,768) has its gradient
+summed over row blocks (``row_blocks``, ``ppo_loss_grad``): the same loss, another float
+summation order, and ~1.6x faster on a CPU whose caches the whole minibatch's activations
+overflow. The default preset's 2,048-row minibatches are not blocked.
+
 Optional in-program DAgger: with ``PPOConfig.expert_coef > 0`` and ``Trainer(..., expert=params,
 expert_mask=fn)``, every minibatch adds ``expert_coef * expert_loss``: on the minibatch's own
 rollout observations where ``expert_mask(obs)`` holds, the squared distance between the
@@ -230,31 +235,82 @@ def shuffled_minibatches(tree, perm: jax.Array, num_minibatches: int):
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
-def ppo_loss(networks: Networks, params: PolicyParams, batch: Batch, config: PPOConfig
-             ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Clipped-surrogate PPO loss on a minibatch ``(n,)``. Returns ``(loss, metrics)``."""
+def _loss_terms(networks: Networks, params: PolicyParams, batch: Batch, config: PPOConfig) -> dict[str, jax.Array]:
+    """The PPO loss's terms per row of ``batch`` ``(n,)``, its advantages already normalised."""
     dist_params = networks.dist_params(params, batch.obs)
     log_prob = networks.dist.log_prob(dist_params, batch.raw_action)
     log_ratio = log_prob - batch.log_prob
     ratio = jnp.exp(log_ratio)
     adv = batch.advantage
-    if config.normalize_advantage:
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - config.clip_eps, 1.0 + config.clip_eps) * adv)
-    policy_loss = -surrogate.mean()
     value = networks.value(params, batch.obs)
-    value_loss = 0.5 * jnp.mean(jnp.square(value - batch.target))
-    entropy = gaussian_entropy(networks.dist, dist_params).mean()
-    loss = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
-    metrics = {
-        "loss/total": loss,
-        "loss/policy": policy_loss,
-        "loss/value": value_loss,
-        "loss/entropy": entropy,
-        "loss/approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
-        "loss/clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > config.clip_eps).astype(jnp.float32)),
-    }
-    return loss, metrics
+    return {"policy": -surrogate, "value": 0.5 * jnp.square(value - batch.target),
+            "entropy": gaussian_entropy(networks.dist, dist_params), "approx_kl": (ratio - 1.0) - log_ratio,
+            "clip_fraction": (jnp.abs(ratio - 1.0) > config.clip_eps).astype(jnp.float32)}
+
+
+def _loss_from_means(means: dict[str, jax.Array], config: PPOConfig) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """``(loss, metrics)`` from the means over a minibatch of ``_loss_terms``."""
+    loss = means["policy"] + config.value_coef * means["value"] - config.entropy_coef * means["entropy"]
+    return loss, {"loss/total": loss, **{f"loss/{k}": v for k, v in means.items()}}
+
+
+def _normalized(batch: Batch, config: PPOConfig) -> Batch:
+    if not config.normalize_advantage:
+        return batch
+    adv = batch.advantage
+    return batch.replace(advantage=(adv - adv.mean()) / (adv.std() + 1e-8))
+
+
+def ppo_loss(networks: Networks, params: PolicyParams, batch: Batch, config: PPOConfig
+             ) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Clipped-surrogate PPO loss on a minibatch ``(n,)``. Returns ``(loss, metrics)``."""
+    terms = _loss_terms(networks, params, _normalized(batch, config), config)
+    return _loss_from_means({k: v.mean() for k, v in terms.items()}, config)
+
+
+GRAD_BLOCK_ROWS = 4096
+"""Rows per block of a minibatch's gradient (``row_blocks``): XLA:CPU runs the 2 x 128 MLPs'
+gradient at ~72 % of FP32 peak on 2,048-4,096 rows and at ~44 % on 32,768, whose activations
+leave the cache (``benchmarks/grad_blocks.py``)."""
+
+
+def row_blocks(rows: int, block_rows: int = GRAD_BLOCK_ROWS) -> int:
+    """The number of equal row blocks a minibatch's gradient is summed over: 1 up to
+    ``block_rows`` rows, else the fewest blocks of at most ``block_rows`` rows that divide
+    ``rows`` (1 when those would be smaller than a quarter of ``block_rows``)."""
+    if rows <= block_rows:
+        return 1
+    for k in range(-(-rows // block_rows), rows + 1):
+        if rows % k == 0:
+            return k if rows // k >= block_rows // 4 else 1
+    return 1
+
+
+def ppo_loss_grad(networks: Networks, params: PolicyParams, batch: Batch, config: PPOConfig, blocks: int = 1):
+    """``(gradient of ppo_loss w.r.t. the weights, metrics)`` on a minibatch ``(n,)``. With
+    ``blocks > 1`` the rows are cut into that many blocks (a ``lax.scan``) and the block
+    gradients of the mean's share are summed: the same function (the advantages normalised over
+    the whole minibatch first), other float summation order."""
+    weights = _weights(params)
+    if blocks == 1:
+        return jax.grad(lambda w: ppo_loss(networks, _with_weights(params, w), batch, config), has_aux=True)(weights)
+    n = batch.obs.shape[0]
+    batch = _normalized(batch, config)
+
+    def block_loss(w, b):
+        sums = {k: v.sum() for k, v in _loss_terms(networks, _with_weights(params, w), b, config).items()}
+        return _loss_from_means({k: v / n for k, v in sums.items()}, config)[0], sums
+
+    def body(acc, b):
+        grads, sums = jax.grad(block_loss, has_aux=True)(weights, b)
+        return jax.tree_util.tree_map(jnp.add, acc, (grads, sums)), None
+
+    split = jax.tree_util.tree_map(lambda x: x.reshape((blocks, n // blocks) + x.shape[1:]), batch)
+    zero = (jax.tree_util.tree_map(jnp.zeros_like, weights),
+            {k: jnp.zeros((), jnp.float32) for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")})
+    grads, sums = jax.lax.scan(body, zero, split)[0]
+    return grads, _loss_from_means({k: v / n for k, v in sums.items()}, config)[1]
 
 
 def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
@@ -320,6 +376,8 @@ def data_mesh(devices=None) -> Mesh:
 
 class Trainer:
     """Builds the compiled PPO program for one config and env (see module docstring)."""
+
+    grad_block_rows: int = GRAD_BLOCK_ROWS  # a minibatch's gradient in row blocks of at most this (row_blocks)
 
     def __init__(self, config: PPOConfig, env: Env, mesh: Mesh | None = None,
                  expert: PolicyParams | None = None, expert_mask: Any = None):
@@ -443,13 +501,17 @@ class Trainer:
             b, labels = b
             p = _with_weights(params, w)
             loss, metrics = ppo_loss(nets, p, b, cfg)
-            if expert is not None:  # static: no expert code in the default program
-                dg, share = _masked_imitation(nets, p, b.obs, *labels)
-                loss = loss + cfg.expert_coef * dg
-                metrics.update({"loss/expert": dg, "loss/expert_share": share, "loss/total": loss})
+            dg, share = _masked_imitation(nets, p, b.obs, *labels)
+            loss = loss + cfg.expert_coef * dg
+            metrics.update({"loss/expert": dg, "loss/expert_share": share, "loss/total": loss})
             return loss, metrics
 
-        grad_fn = jax.grad(loss_fn, has_aux=True)
+        mb_rows = n // cfg.num_minibatches
+        blocks = row_blocks(mb_rows, self.grad_block_rows) if self.mesh is None or self.mesh.size == 1 else 1
+        if expert is not None:  # static: no expert code in the default program
+            grad_fn = jax.grad(loss_fn, has_aux=True)
+        else:
+            grad_fn = lambda w, b: ppo_loss_grad(nets, _with_weights(params, w), b[0], cfg, blocks)  # noqa: E731
 
         def minibatch_step(carry, minibatch):
             weights, opt_state = carry
