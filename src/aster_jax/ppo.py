@@ -15,8 +15,9 @@ Usage::
 
 A minibatch of more than ``GRAD_BLOCK_ROWS`` rows (the recipe's 32,768) has its gradient
 summed over row blocks (``row_blocks``, ``ppo_loss_grad``): the same loss, another float
-summation order, and ~1.6x faster on a CPU whose caches the whole minibatch's activations
-overflow. The default preset's 2,048-row minibatches are not blocked.
+summation order; on its own such a gradient runs ~1.6x faster on a 2-core CPU whose caches the
+whole minibatch's activations overflow (in the whole update 1.0-1.1x, ``benchmarks/RESULTS.md``).
+The default preset's 2,048-row minibatches are not blocked.
 
 Optional in-program DAgger: with ``PPOConfig.expert_coef > 0`` and ``Trainer(..., expert=params,
 expert_mask=fn)``, every minibatch adds ``expert_coef * expert_loss``: on the minibatch's own
@@ -307,8 +308,9 @@ def ppo_loss_grad(networks: Networks, params: PolicyParams, batch: Batch, config
         return jax.tree_util.tree_map(jnp.add, acc, (grads, sums)), None
 
     split = jax.tree_util.tree_map(lambda x: x.reshape((blocks, n // blocks) + x.shape[1:]), batch)
-    zero = (jax.tree_util.tree_map(jnp.zeros_like, weights),
-            {k: jnp.zeros((), jnp.float32) for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")})
+    first = jax.tree_util.tree_map(lambda x: x[0], split)
+    zero = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),  # the shapes of (grads, sums)
+                                  jax.eval_shape(lambda w, b: jax.grad(block_loss, has_aux=True)(w, b), weights, first))
     grads, sums = jax.lax.scan(body, zero, split)[0]
     return grads, _loss_from_means({k: v / n for k, v in sums.items()}, config)[1]
 
