@@ -5,6 +5,11 @@ limit). The training-side twin of ``after_inverted.py`` (the protocol's tracks).
 
     .venv/bin/python experiments/inverted/after_gate.py RUN_OR_POLICY [--mean] [--steps T]
 
+``--paths``: also how the flight goes on after each inverted pass (time until upright, the
+lowest quadrotor and payload heights before the next gate or the episode's end, the thrust
+command over the first 0.15 and 0.3 s, the vertical speed 0.3 s after), medians by the gate's
+height, split by whether the next gate was passed.
+
 ``--mean``: the deterministic action (tanh of the mean, as deployed) instead of the training's
 stochastic one; ``--arm ARM``: the training env of a ``screen.py`` arm (a plug-in env) instead
 of the package's env of the run's config. 512 envs x T steps (default 1500). Also printed: the height distribution of
@@ -18,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from aster_jax import networks, rundir
+from aster_jax import networks, rundir, so3
 from aster_jax.env import AsterEnv
 
 BINS = (0.5, 1.0, 1.5, 2.0, 3.01)
@@ -61,6 +66,75 @@ def rollout(sp, env, num_envs, steps, mean, key):
     return rec[np.isfinite(rec[:, 0])], passed[np.isfinite(passed)]
 
 
+def paths(sp, env, num_envs, steps, mean, key):
+    """Per-step streams (T, N) of the rollout for ``--paths``."""
+    nets = networks.make_networks(sp.policy.network)
+    params = sp.policy.params
+
+    def one(st, k):
+        s0 = st.pipeline_state
+        if mean:
+            act = nets.deterministic_action(params, st.obs)
+        else:
+            act = jnp.tanh(nets.dist.sample_no_postprocessing(nets.dist_params(params, st.obs), k))
+        out = jax.vmap(env.step)(st, act)
+        m = out.metrics
+        s1 = out.pipeline_state
+        code = jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(m["crash/payload_ground"] > 0, 2, jnp.where(
+            m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5))))
+        done = out.done > 0
+        # the state after the step, before an auto-reset replaced it: final_obs is not enough, so
+        # keep the pre-reset heights from the step's own quantities where done
+        zq = jnp.where(done, jnp.nan, s1.sys.x_q[:, 2])
+        zl = jnp.where(done, jnp.nan, s1.sys.x_l[:, 2])
+        r22 = jax.vmap(lambda q: so3.quat_to_rot(q)[2, 2])(s1.sys.quat)
+        rec = dict(inv=m["inverted_traversals"] > 0, trav=m["traversals"] > 0, done=done, code=code,
+                   h=s0.wp_pos[:, 0, 2], zq=zq, zl=zl, r22=jnp.where(done, jnp.nan, r22), a0=act[:, 0],
+                   vz=jnp.where(done, jnp.nan, s1.sys.v_q[:, 2]), vz0=s0.sys.v_q[:, 2])
+        return out, rec
+
+    k0, k1 = jax.random.split(key)
+    st = jax.vmap(env.reset)(jax.random.split(k0, num_envs))
+    _, rec = jax.jit(lambda c, ks: jax.lax.scan(one, c, ks))(st, jax.random.split(k1, steps))
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+def path_rows(r, window=60):
+    """One row per inverted pass followed by an outcome: (height, next gate passed, v_z at the
+    gate, s until upright, lowest z_q, lowest z_l, thrust 0-0.15 s, thrust 0.15-0.3 s, v_z at 0.3 s)."""
+    T, N = r["inv"].shape
+    rows = []
+    for n in range(N):
+        for t0 in np.flatnonzero(r["inv"][:, n] & ~r["done"][:, n]):
+            ends = np.flatnonzero(r["trav"][t0 + 1:, n] | r["done"][t0 + 1:, n])
+            if not len(ends):
+                continue
+            t1 = t0 + 1 + ends[0]
+            ok = bool(r["trav"][t1, n]) and not bool(r["done"][t1, n] and not r["trav"][t1, n])
+            w = slice(t0 + 1, min(t1 + 1, t0 + 1 + window))
+            up = np.flatnonzero(r["r22"][w, n] > 0.0)
+            a = r["a0"][t0 + 1:t1 + 1, n]
+            vz = r["vz"][t0 + 1:t1 + 1, n]
+            rows.append((r["h"][t0, n], ok, r["vz0"][t0, n], (up[0] + 1) * 0.01 if len(up) else np.nan,
+                         np.nanmin(r["zq"][t0 + 1:t1 + 1, n], initial=np.inf), np.nanmin(r["zl"][t0 + 1:t1 + 1, n], initial=np.inf),
+                         np.mean(a[:15]) if len(a) else np.nan, np.mean(a[15:30]) if len(a) > 15 else np.nan,
+                         vz[29] if len(vz) > 29 else np.nan))
+    return np.array(rows, dtype=float).reshape(-1, 9)
+
+
+def print_paths(rows):
+    print("  after the inverted pass (medians): | gate height | next gate | n | v_z at gate | s to upright "
+          "| lowest z_q | lowest z_l | thrust 0-0.15 s | thrust 0.15-0.3 s | v_z at 0.3 s |")
+    for lo, hi in zip(BINS[:-1], BINS[1:]):
+        for ok, label in ((1.0, "passed"), (0.0, "missed")):
+            b = rows[(rows[:, 0] >= lo) & (rows[:, 0] < hi) & (rows[:, 1] == ok)]
+            if len(b):
+                med = [np.nanmedian(b[:, j]) if np.any(np.isfinite(b[:, j])) else np.nan for j in range(2, 9)]
+                up = np.mean(np.isfinite(b[:, 3])) * 100
+                print(f"    | {lo:.1f}-{min(hi, 3.0):.1f} m | {label} | {len(b)} | {med[0]:+.2f} | {med[1]:.2f} ({up:.0f} % get upright) "
+                      f"| {med[2]:.2f} | {med[3]:.2f} | {med[4]:+.2f} | {med[5]:+.2f} | {med[6]:+.2f} |")
+
+
 def main(argv) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("policy")
@@ -69,6 +143,7 @@ def main(argv) -> int:
     ap.add_argument("--envs", type=int, default=512)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--arm", default=None, help="a screen.py arm whose env to fly in")
+    ap.add_argument("--paths", action="store_true", help="also how the flight goes on after each inverted pass")
     a = ap.parse_args(argv)
     sp = rundir.open_policy(a.policy)
     if a.arm:
@@ -102,6 +177,8 @@ def main(argv) -> int:
         b = rec[rec[:, 2] == first]
         if len(b):
             print(f"  after {label}: {len(b)}, next gate passed {np.mean(b[:, 1] == 0) * 100:.0f} %")
+    if a.paths:
+        print_paths(path_rows(paths(sp, env, a.envs, a.steps, a.mean, jax.random.PRNGKey(a.seed))))
     return 0
 
 

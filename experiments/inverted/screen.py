@@ -122,6 +122,11 @@ ARMS = {
     # seeds dive too. Here the roll seeds' thrust is cut where the body passes 90 deg, so that
     # they pass their gate level (plugins.LevelRollEnv; roll_stats.py --level)
     "aster-levelroll": (ASTER, lambda cfg: plugins.LevelRollEnv(cfg, share=0.6)),
+    # the floor: the paper's observation has no absolute position, so a policy cannot tell an
+    # inverted gate 0.6 m above the floor (where a dive ends on it) from one at 2.8 m; the shipped
+    # policy observes its height (lineage stage Q2h: 773 -> 844 of 1000), the preset does not.
+    # The package's option, no plug-in
+    "aster-height": (ASTER + ["env.obs.height=true"], AsterEnv),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
