@@ -30,6 +30,13 @@ BINS = (0.5, 1.0, 1.5, 2.0, 3.01)
 NAMES = ("next gate passed", "quad_ground", "payload_ground", "other crash", "stall", "time limit")
 
 
+def policy_action(nets, params, obs, mean, key):
+    """The deterministic action (tanh of the mean) or a training-like stochastic one."""
+    if mean:
+        return nets.deterministic_action(params, obs)
+    return jnp.tanh(nets.dist.sample_no_postprocessing(nets.dist_params(params, obs), key))
+
+
 def rollout(sp, env, num_envs, steps, mean, key):
     nets = networks.make_networks(sp.policy.network)
     params = sp.policy.params
@@ -37,10 +44,7 @@ def rollout(sp, env, num_envs, steps, mean, key):
     def one(c, k):
         st, pend_z, pend_first, pend_vz = c
         s0 = st.pipeline_state
-        if mean:
-            act = nets.deterministic_action(params, st.obs)
-        else:
-            act = jnp.tanh(nets.dist.sample_no_postprocessing(nets.dist_params(params, st.obs), k))
+        act = policy_action(nets, params, st.obs, mean, k)
         out = jax.vmap(env.step)(st, act)
         m = out.metrics
         trav, done = m["traversals"] > 0, out.done > 0
@@ -73,10 +77,7 @@ def paths(sp, env, num_envs, steps, mean, key):
 
     def one(st, k):
         s0 = st.pipeline_state
-        if mean:
-            act = nets.deterministic_action(params, st.obs)
-        else:
-            act = jnp.tanh(nets.dist.sample_no_postprocessing(nets.dist_params(params, st.obs), k))
+        act = policy_action(nets, params, st.obs, mean, k)
         out = jax.vmap(env.step)(st, act)
         m = out.metrics
         s1 = out.pipeline_state
