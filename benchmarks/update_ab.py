@@ -126,6 +126,8 @@ def main(argv=None) -> int:
                     help="instead: train reference and new ITERS iterations from each --seeds and compare "
                          "their learning curves")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--block-rows", type=int, default=None, metavar="ROWS",
+                    help="also time ppo.Trainer with its gradients over row blocks of at most ROWS ('blocksROWS')")
     args = ap.parse_args(argv)
     if args.curves:
         return curves(args)
@@ -136,6 +138,9 @@ def main(argv=None) -> int:
     env = AsterEnv(cfg.env)
     trainers = {"reference": DirectTrainer(pcfg, env), "shuffle": ShuffleTrainer(pcfg, env),
                 "unblocked": UnblockedTrainer(pcfg, env), "new": ppo.Trainer(pcfg, env)}
+    if args.block_rows:
+        trainers[f"blocks{args.block_rows}"] = type("BlockTrainer", (ppo.Trainer,), {"grad_block_rows": args.block_rows})(
+            pcfg, env)
     print(f"preset {args.preset}: {pcfg.num_envs} envs x {pcfg.unroll_length} steps, {pcfg.num_minibatches} "
           f"minibatches x {pcfg.num_epochs} epochs; {jax.devices()[0].device_kind}", flush=True)
 
