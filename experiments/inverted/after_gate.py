@@ -81,15 +81,12 @@ def paths(sp, env, num_envs, steps, mean, key):
         out = jax.vmap(env.step)(st, act)
         m = out.metrics
         s1 = out.pipeline_state
-        code = jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(m["crash/payload_ground"] > 0, 2, jnp.where(
-            m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5))))
         done = out.done > 0
-        # the state after the step, before an auto-reset replaced it: final_obs is not enough, so
-        # keep the pre-reset heights from the step's own quantities where done
+        # a step that ends the episode returns the next episode's start: no heights from it
         zq = jnp.where(done, jnp.nan, s1.sys.x_q[:, 2])
         zl = jnp.where(done, jnp.nan, s1.sys.x_l[:, 2])
         r22 = jax.vmap(lambda q: so3.quat_to_rot(q)[2, 2])(s1.sys.quat)
-        rec = dict(inv=m["inverted_traversals"] > 0, trav=m["traversals"] > 0, done=done, code=code,
+        rec = dict(inv=m["inverted_traversals"] > 0, trav=m["traversals"] > 0, done=done,
                    h=s0.wp_pos[:, 0, 2], zq=zq, zl=zl, r22=jnp.where(done, jnp.nan, r22), a0=act[:, 0],
                    vz=jnp.where(done, jnp.nan, s1.sys.v_q[:, 2]), vz0=s0.sys.v_q[:, 2])
         return out, rec
@@ -103,7 +100,7 @@ def paths(sp, env, num_envs, steps, mean, key):
 def path_rows(r, window=60):
     """One row per inverted pass followed by an outcome: (height, next gate passed, v_z at the
     gate, s until upright, lowest z_q, lowest z_l, thrust 0-0.15 s, thrust 0.15-0.3 s, v_z at 0.3 s)."""
-    T, N = r["inv"].shape
+    N = r["inv"].shape[1]
     rows = []
     for n in range(N):
         for t0 in np.flatnonzero(r["inv"][:, n] & ~r["done"][:, n]):
@@ -111,7 +108,7 @@ def path_rows(r, window=60):
             if not len(ends):
                 continue
             t1 = t0 + 1 + ends[0]
-            ok = bool(r["trav"][t1, n]) and not bool(r["done"][t1, n] and not r["trav"][t1, n])
+            ok = bool(r["trav"][t1, n])
             w = slice(t0 + 1, min(t1 + 1, t0 + 1 + window))
             up = np.flatnonzero(r["r22"][w, n] > 0.0)
             a = r["a0"][t0 + 1:t1 + 1, n]
