@@ -5,7 +5,7 @@ whether a simple recovery controller keeps the quadrotor and the payload above t
 
 The states: HDSS's inverted goals (the state each inverted HDSS seed's history ends in, at the
 gate), the roll seeds' gates (``rollseed.roll_flight``'s state at its gate), and with
-``--policy`` the states in which a policy, flown stochastically in its run's training env
+``--roll-arm ARM`` the gates of a ``screen.py`` arm's roll seeds, with ``--policy`` the states in which a policy, flown stochastically in its run's training env
 (512 envs x T steps), has just passed an inverted gate. From each, the recovery is flown with
 the real dynamics (``dynamics.step``, the episode's vehicle) for 1.5 s by a family of simple
 controllers: full body rate (proportional within 1 rad) turning z_B toward +z_W the shortest
@@ -19,6 +19,7 @@ the median best clearance, and at the gate the vertical speed and the thrust / w
 import argparse
 import dataclasses
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -85,20 +86,28 @@ def hdss_goals(n, key):
     return jax.tree.map(lambda a: a[ok], sys), params_b, np.asarray(h)[ok]
 
 
-def roll_gates(n, key):
+def roll_gates(n, key, arm=None):
+    """Roll-seed gates of the package's roll seeds, or of a ``screen.py`` arm's roll-seed env."""
     env = EnvConfig()
     params = env.dynamics_params()
     lo, hi = env.episode.workspace_lo, env.episode.workspace_hi
     cfg = dataclasses.replace(env.roll_seed, share=0.6)
+    fly = lambda k: rollseed.roll_flight(k, params, cfg, lo, hi, env.sampler.region_xy)  # noqa: E731
+    if arm is not None:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from screen import ARMS
+        from aster_jax.config import preset
+        plug = ARMS[arm][1](preset("aster").env)
+        fly = lambda k: plug.roll_flight(k, params)  # noqa: E731
 
     def one(k):
-        f = rollseed.roll_flight(k, params, cfg, lo, hi, env.sampler.region_xy)
+        f = fly(k)
         return jax.tree.map(lambda a: a[f["t_end"]], f["states"]), f["gate_pos"][2], f["feasible"]
 
-    sys, h, ok = jax.jit(jax.vmap(one))(jax.random.split(key, n))
+    state, h, ok = jax.jit(jax.vmap(one))(jax.random.split(key, n))
     ok = np.asarray(ok)
     params_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (int(ok.sum()),) + jnp.shape(a)), params)
-    return jax.tree.map(lambda a: a[ok], sys), params_b, np.asarray(h)[ok]
+    return jax.tree.map(lambda a: a[ok], state), params_b, np.asarray(h)[ok]
 
 
 def policy_passes(run, num_envs, steps, key):
@@ -148,12 +157,15 @@ def main(argv) -> int:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--envs", type=int, default=512)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--roll-arm", default=None, help="also the roll-seed gates of this screen.py arm's env")
     a = ap.parse_args(argv)
     key = jax.random.PRNGKey(a.seed)
     floor = float(EnvConfig().episode.workspace_lo[2])
     if a.n:
         table("HDSS inverted goals", *hdss_goals(a.n, key), floor)
         table("roll-seed gates", *roll_gates(a.n, jax.random.fold_in(key, 1)), floor)
+        if a.roll_arm:
+            table(f"roll-seed gates of {a.roll_arm}", *roll_gates(a.n, jax.random.fold_in(key, 1), a.roll_arm), floor)
     for run in a.policy:
         sys, params, h, fl = policy_passes(run, a.envs, a.steps, jax.random.fold_in(key, 2))
         table(f"{run}: passes in its training env", sys, params, h, fl)
