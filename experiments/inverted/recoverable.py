@@ -5,7 +5,7 @@ whether a simple recovery controller keeps the quadrotor and the payload above t
 
 The states: HDSS's inverted goals (the state each inverted HDSS seed's history ends in, at the
 gate), the roll seeds' gates (``rollseed.roll_flight``'s state at its gate), and with
-``--roll-arm ARM`` the gates of a ``screen.py`` arm's roll seeds, with ``--policy`` the states in which a policy, flown stochastically in its run's training env
+``--hdss-thrust LO HI`` HDSS's goals with another goal thrust range, ``--roll-arm ARM`` the gates of a ``screen.py`` arm's roll seeds, with ``--policy`` the states in which a policy, flown stochastically in its run's training env
 (512 envs x T steps), has just passed an inverted gate. From each, the recovery is flown with
 the real dynamics (``dynamics.step``, the episode's vehicle) for 1.5 s by a family of simple
 controllers: full body rate (proportional within 1 rad) turning z_B toward +z_W the shortest
@@ -67,12 +67,13 @@ def best_clearance(params, sys, floor):
     return jnp.max(jnp.stack([clearance(params, sys, floor, t) for t in THRESHOLDS]))
 
 
-def hdss_goals(n, key):
+def hdss_goals(n, key, thrust=None):
+    """HDSS's inverted goals (``thrust``: another goal thrust range, in weights)."""
     env = EnvConfig()
     params = env.dynamics_params()
     lo, hi = jnp.asarray(env.episode.workspace_lo), jnp.asarray(env.episode.workspace_hi)
     sp = dataclasses.replace(env.sampler, p_inverted=1.0)
-    cfg = env.hdss
+    cfg = env.hdss if thrust is None else dataclasses.replace(env.hdss, thrust=tuple(thrust))
 
     def one(k):
         k_wp, k_seed = jax.random.split(k)
@@ -157,12 +158,16 @@ def main(argv) -> int:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--envs", type=int, default=512)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hdss-thrust", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="also HDSS's inverted goals with this goal thrust range (weights)")
     ap.add_argument("--roll-arm", default=None, help="also the roll-seed gates of this screen.py arm's env")
     a = ap.parse_args(argv)
     key = jax.random.PRNGKey(a.seed)
     floor = float(EnvConfig().episode.workspace_lo[2])
     if a.n:
         table("HDSS inverted goals", *hdss_goals(a.n, key), floor)
+        if a.hdss_thrust:
+            table(f"HDSS inverted goals, goal thrust {a.hdss_thrust}", *hdss_goals(a.n, key, a.hdss_thrust), floor)
         table("roll-seed gates", *roll_gates(a.n, jax.random.fold_in(key, 1)), floor)
         if a.roll_arm:
             table(f"roll-seed gates of {a.roll_arm}", *roll_gates(a.n, jax.random.fold_in(key, 1), a.roll_arm), floor)
