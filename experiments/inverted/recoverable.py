@@ -4,9 +4,11 @@ whether a simple recovery controller keeps the quadrotor and the payload above t
     .venv/bin/python experiments/inverted/recoverable.py [--n N] [--policy RUN ...] [--steps T]
 
 The states: HDSS's inverted goals (the state each inverted HDSS seed's history ends in, at the
-gate), the roll seeds' gates (``rollseed.roll_flight``'s state at its gate), and with
-``--hdss-thrust LO HI`` HDSS's goals with another goal thrust range, ``--roll-arm ARM`` the gates of a ``screen.py`` arm's roll seeds, with ``--policy`` the states in which a policy, flown stochastically in its run's training env
-(512 envs x T steps), has just passed an inverted gate. From each, the recovery is flown with
+gate), the roll seeds' gates (``rollseed.roll_flight``'s state at its gate); with
+``--hdss-thrust LO HI`` also HDSS's goals with another goal thrust range, with ``--roll-arm ARM``
+the gates of a ``screen.py`` arm's roll seeds, and with ``--policy`` the states in which a
+policy, flown stochastically in its run's training env (512 envs x T steps), has just passed an
+inverted gate. From each, the recovery is flown with
 the real dynamics (``dynamics.step``, the episode's vehicle) for 1.5 s by a family of simple
 controllers: full body rate (proportional within 1 rad) turning z_B toward +z_W the shortest
 way (about the body's x axis when exactly inverted, no yaw rate), minimum thrust until
@@ -31,15 +33,18 @@ from aster_jax.config import EnvConfig
 from aster_jax.env import AsterEnv
 from aster_jax.sampler import sample_first_waypoint
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from after_gate import policy_action  # noqa: E402
+
 BINS = (0.5, 1.0, 1.5, 2.0, 3.01)
 THRESHOLDS = (-0.5, -0.25, 0.0, 0.25, 0.5)
 HORIZON = 150  # steps, 1.5 s
 MARGIN = 0.05  # m above the floor's crash limit
 
 
-def controller_action(params, sys, threshold):
+def controller_action(state, threshold):
     """Full rate turning z_B toward +z_W, thrust off until cos(tilt) > threshold."""
-    R = so3.quat_to_rot(sys.quat)
+    R = so3.quat_to_rot(state.quat)
     zb_w = R[:, 2]
     axis_b = R.T @ jnp.cross(zb_w, jnp.array([0.0, 0.0, 1.0]))  # body axis, |.| = sin(angle)
     c = jnp.clip(zb_w[2], -1.0, 1.0)
@@ -53,18 +58,25 @@ def controller_action(params, sys, threshold):
     return jnp.concatenate([thrust[None], rate])  # normalised: rates scaled by omega_max
 
 
-def clearance(params, sys, floor, threshold):
+def clearance(params, state, floor, threshold):
     """Lowest height of either body above ``floor`` over the horizon, under one controller."""
     def body(s, _):
-        s1 = dyn.step(params, s, controller_action(params, s, threshold))
+        s1 = dyn.step(params, s, controller_action(s, threshold))
         return s1, jnp.minimum(s1.x_q[2], s1.x_l[2]) - floor
 
-    _, z = jax.lax.scan(body, sys, None, length=HORIZON)
+    _, z = jax.lax.scan(body, state, None, length=HORIZON)
     return jnp.min(jnp.nan_to_num(z, nan=-1.0))
 
 
-def best_clearance(params, sys, floor):
-    return jnp.max(jnp.stack([clearance(params, sys, floor, t) for t in THRESHOLDS]))
+def best_clearance(params, state, floor):
+    return jnp.max(jnp.stack([clearance(params, state, floor, t) for t in THRESHOLDS]))
+
+
+def feasible_only(state, h, ok, params):
+    """``(states, params broadcast to them, gate heights)`` of the feasible draws."""
+    ok = np.asarray(ok)
+    params_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (int(ok.sum()),) + jnp.shape(a)), params)
+    return jax.tree.map(lambda a: a[ok], state), params_b, np.asarray(h)[ok]
 
 
 def hdss_goals(n, key, thrust=None):
@@ -81,10 +93,7 @@ def hdss_goals(n, key, thrust=None):
         traj = hdss.seed_trajectory(k_seed, params, p, r, cfg, lo, hi)
         return hdss.state_at(traj, cfg.K), p[2], traj.feasible
 
-    sys, h, ok = jax.jit(jax.vmap(one))(jax.random.split(key, n))
-    ok = np.asarray(ok)
-    params_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (int(ok.sum()),) + jnp.shape(a)), params)
-    return jax.tree.map(lambda a: a[ok], sys), params_b, np.asarray(h)[ok]
+    return feasible_only(*jax.jit(jax.vmap(one))(jax.random.split(key, n)), params)
 
 
 def roll_gates(n, key, arm=None):
@@ -95,7 +104,6 @@ def roll_gates(n, key, arm=None):
     cfg = dataclasses.replace(env.roll_seed, share=0.6)
     fly = lambda k: rollseed.roll_flight(k, params, cfg, lo, hi, env.sampler.region_xy)  # noqa: E731
     if arm is not None:
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
         from screen import ARMS
         from aster_jax.config import preset
         plug = ARMS[arm][1](preset("aster").env)
@@ -105,10 +113,7 @@ def roll_gates(n, key, arm=None):
         f = fly(k)
         return jax.tree.map(lambda a: a[f["t_end"]], f["states"]), f["gate_pos"][2], f["feasible"]
 
-    state, h, ok = jax.jit(jax.vmap(one))(jax.random.split(key, n))
-    ok = np.asarray(ok)
-    params_b = jax.tree.map(lambda a: jnp.broadcast_to(a, (int(ok.sum()),) + jnp.shape(a)), params)
-    return jax.tree.map(lambda a: a[ok], state), params_b, np.asarray(h)[ok]
+    return feasible_only(*jax.jit(jax.vmap(one))(jax.random.split(key, n)), params)
 
 
 def policy_passes(run, num_envs, steps, key):
@@ -120,24 +125,24 @@ def policy_passes(run, num_envs, steps, key):
 
     def one(st, k):
         s0 = st.pipeline_state
-        act = jnp.tanh(nets.dist.sample_no_postprocessing(nets.dist_params(pol, st.obs), k))
+        act = policy_action(nets, pol, st.obs, False, k)
         out = jax.vmap(env.step)(st, act)
         keep = (out.metrics["inverted_traversals"] > 0) & (out.done <= 0)
         return out, (keep, out.pipeline_state.sys, out.pipeline_state.params, s0.wp_pos[:, 0, 2])
 
     k0, k1 = jax.random.split(key)
     st = jax.vmap(env.reset)(jax.random.split(k0, num_envs))
-    _, (keep, sys, params, h) = jax.jit(lambda c, ks: jax.lax.scan(one, c, ks))(st, jax.random.split(k1, steps))
+    _, (keep, state, params, h) = jax.jit(lambda c, ks: jax.lax.scan(one, c, ks))(st, jax.random.split(k1, steps))
     keep = np.asarray(keep).reshape(-1)
     flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[2:])[keep]  # noqa: E731
-    return jax.tree.map(flat, sys), jax.tree.map(flat, params), flat(h), float(sp.env_config.episode.workspace_lo[2])
+    return jax.tree.map(flat, state), jax.tree.map(flat, params), flat(h), float(sp.env_config.episode.workspace_lo[2])
 
 
-def table(name, sys, params, h, floor):
-    clear = np.asarray(jax.jit(jax.vmap(lambda p, s: best_clearance(p, s, floor)))(params, sys))
-    vz = np.asarray(sys.v_q[:, 2])
+def table(name, state, params, h, floor):
+    clear = np.asarray(jax.jit(jax.vmap(lambda p, s: best_clearance(p, s, floor)))(params, state))
+    vz = np.asarray(state.v_q[:, 2])
     w = np.asarray((params.m_q + params.m_l) * 9.81)
-    thr = np.asarray(sys.thrust) / w
+    thr = np.asarray(state.thrust) / w
     ok = clear > MARGIN
     print(f"\n{name}: {len(h)} states at inverted gates, {ok.mean() * 100:.0f} % recoverable")
     print("| gate height | n | recoverable | best clearance p50 [m] | v_z at the gate p10/p50/p90 [m/s] | thrust / weight p50 |")
@@ -172,8 +177,7 @@ def main(argv) -> int:
         if a.roll_arm:
             table(f"roll-seed gates of {a.roll_arm}", *roll_gates(a.n, jax.random.fold_in(key, 1), a.roll_arm), floor)
     for run in a.policy:
-        sys, params, h, fl = policy_passes(run, a.envs, a.steps, jax.random.fold_in(key, 2))
-        table(f"{run}: passes in its training env", sys, params, h, fl)
+        table(f"{run}: passes in its training env", *policy_passes(run, a.envs, a.steps, jax.random.fold_in(key, 2)))
     return 0
 
 

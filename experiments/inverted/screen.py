@@ -130,7 +130,7 @@ ARMS = {
     # the two together: at 2e8 the height input passes more inverted gates but its passes at the
     # low gates are as unrecoverable as the preset's (recoverable.py: 30-33 % at 0.5-1 m, the
     # shipped policy's 97 %), and the preset's roll seeds, 60 % of its resets, pass their gates
-    # in states no simple controller recovers from (0 % below 1.5 m, 47 % in all; the level roll
+    # in states no simple controller recovers from (0-1 % below 1.5 m, 45 % in all; the level roll
     # seeds 97 %). So: seeds whose passes can be survived, and the height to know where it matters
     "aster-height-levelroll": (ASTER + ["env.obs.height=true"], lambda cfg: plugins.LevelRollEnv(cfg, share=0.6)),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
