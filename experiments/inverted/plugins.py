@@ -262,6 +262,57 @@ class LevelRollEnv(RollSeedEnv):
         return out
 
 
+class PassSeedEnv(LevelRollEnv):
+    """Practice after the pass (H10): the recovery after a low inverted gate is not learned
+    from scratch (after_inverted.py: the upright gate after an inverted one below 1 m reached
+    on 0-8 % of the protocol's tracks at 2e8-4.1e8, though 41-61 % of those passes can be
+    survived by a simple controller, recoverable.py), and training meets the state after a
+    pass only where the policy has passed an inverted gate itself. Here a ``pass_share`` of
+    the roll-seed resets (LevelRollEnv's, 97 % of whose gates are survivable) starts AT the
+    gate instead: the flight's state ``0..extra`` steps after it crossed the gate's plane,
+    the gate counted as passed, the whole flight moved up or down so that the gate's height is
+    uniform in the sampler's range (as the protocol's inverted gates are; the level rolls' own
+    gates lie mostly above 1.25 m), the queue the two training waypoints after it (drawn as
+    the env draws the waypoint after a traversal). The other roll seeds and the composite
+    resets are as in LevelRollEnv."""
+
+    def __init__(self, config=None, track=None, pass_share: float = 1.0 / 3.0, extra: int = 2, **kw):
+        super().__init__(config, track, **kw)
+        self.pass_share, self.extra = float(pass_share), int(extra)
+
+    def _training_start(self, params, k_seed, k_wp):
+        base = self._composite_start(params, k_seed, k_wp)
+        cfg = self.cfg.roll_seed
+        k_use, k_roll, k_next = jax.random.split(jax.random.fold_in(k_seed, 0x5011), 3)
+        k_f, k_i = jax.random.split(k_roll)  # rollseed.roll_seed's draws: the same seeds as LevelRollEnv's
+        f = self.roll_flight(k_f, params)
+        i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - cfg.min_lead, 0) + 1)
+        seed_sys = jax.tree.map(lambda a: a[i], f["states"])
+        seed_a = jnp.where(i > 0, f["actions"][jnp.maximum(i - 1, 0)], dyn.hover_action(params))
+        p1, r1 = f["gate_pos"], f["gate_rot"]
+        p2, r2 = self.sample_next_waypoint(k_next, p1)
+        k_pass, k_j, k_p3, k_h = jax.random.split(jax.random.fold_in(k_seed, 0x9A55), 4)
+        j = jnp.minimum(f["t_end"] + jax.random.randint(k_j, (), 0, self.extra + 1), self.N)
+        pass_sys = jax.tree.map(lambda a: a[j], f["states"])
+        pass_a = f["actions"][j - 1]
+        # the passed gate moved (with the flight, a translation) to a height uniform in the
+        # sampler's range, as the protocol's inverted gates are: the level rolls' own gates lie
+        # mostly above 1.25 m, where the recovery is already learned
+        z_lo, z_hi = self.cfg.sampler.height
+        dz = jnp.array([0.0, 0.0, jax.random.uniform(k_h, (), minval=z_lo, maxval=z_hi) - p1[2]])
+        pass_sys = pass_sys.replace(x_q=pass_sys.x_q + dz, x_l=pass_sys.x_l + dz)
+        p2_pass, r2_pass = self.sample_next_waypoint(k_next, p1 + dz)
+        p3, r3 = self.sample_next_waypoint(k_p3, p2_pass)
+        after = jax.random.uniform(k_pass) < self.pass_share
+        sys = jax.tree.map(lambda a, b: jnp.where(after, a, b), pass_sys, seed_sys)
+        a_prev = jnp.where(after, pass_a, seed_a)
+        wp_pos = jnp.where(after, jnp.stack([p2_pass, p3]), jnp.stack([p1, p2]))
+        wp_rot = jnp.where(after, jnp.stack([r2_pass, r3]), jnp.stack([r1, r2]))
+        use = (jax.random.uniform(k_use) < cfg.share) & f["feasible"]
+        roll = (sys, a_prev, wp_pos, wp_rot, jnp.ones((), bool))
+        return jax.tree.map(lambda a, b: jnp.where(use, a, b), roll, base)
+
+
 class RollSeedStallCostEnv(StallCostEnv, RollSeedEnv):
     """``RollSeedEnv`` with ``StallCostEnv``'s price of a stall (what an immediate crash costs)."""
 

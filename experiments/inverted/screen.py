@@ -133,6 +133,11 @@ ARMS = {
     # in states no simple controller recovers from (0-1 % below 1.5 m, 45 % in all; the level roll
     # seeds 97 %). So: seeds whose passes can be survived, and the height to know where it matters
     "aster-height-levelroll": (ASTER + ["env.obs.height=true"], lambda cfg: plugins.LevelRollEnv(cfg, share=0.6)),
+    # H10, practice after the pass: H9's passes at 0.5-1 m are survivable by a simple controller
+    # in 58-61 % (recoverable.py, 2e8) but the protocol's upright gate after them is reached on
+    # 0 of 72; training meets a post-pass state only after the policy's own passes. Here a third
+    # of H9's roll seeds start AT their (survivable) gate, just passed (plugins.PassSeedEnv)
+    "aster-height-passseed": (ASTER + ["env.obs.height=true"], lambda cfg: plugins.PassSeedEnv(cfg, share=0.6)),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
