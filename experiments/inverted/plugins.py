@@ -280,10 +280,11 @@ class PassSeedEnv(LevelRollEnv):
         super().__init__(config, track, **kw)
         self.pass_share, self.extra = float(pass_share), int(extra)
 
-    def _training_start(self, params, k_seed, k_wp):
-        base = self._composite_start(params, k_seed, k_wp)
+    def _roll_and_pass(self, params, k_seed):
+        """(the roll seed, the pass seed, feasible, whether the pass seed is drawn): the seeds as
+        ``(sys, a_prev, wp_pos, wp_rot)``, both from one level-roll flight."""
         cfg = self.cfg.roll_seed
-        k_use, k_roll, k_next = jax.random.split(jax.random.fold_in(k_seed, 0x5011), 3)
+        _, k_roll, k_next = jax.random.split(jax.random.fold_in(k_seed, 0x5011), 3)
         k_f, k_i = jax.random.split(k_roll)  # rollseed.roll_seed's draws: the same seeds as LevelRollEnv's
         f = self.roll_flight(k_f, params)
         i = jax.random.randint(k_i, (), 0, jnp.maximum(f["t_end"] - cfg.min_lead, 0) + 1)
@@ -304,12 +305,16 @@ class PassSeedEnv(LevelRollEnv):
         p2_pass, r2_pass = self.sample_next_waypoint(k_next, p1 + dz)
         p3, r3 = self.sample_next_waypoint(k_p3, p2_pass)
         after = jax.random.uniform(k_pass) < self.pass_share
-        sys = jax.tree.map(lambda a, b: jnp.where(after, a, b), pass_sys, seed_sys)
-        a_prev = jnp.where(after, pass_a, seed_a)
-        wp_pos = jnp.where(after, jnp.stack([p2_pass, p3]), jnp.stack([p1, p2]))
-        wp_rot = jnp.where(after, jnp.stack([r2_pass, r3]), jnp.stack([r1, r2]))
-        use = (jax.random.uniform(k_use) < cfg.share) & f["feasible"]
-        roll = (sys, a_prev, wp_pos, wp_rot, jnp.ones((), bool))
+        seed = (seed_sys, seed_a, jnp.stack([p1, p2]), jnp.stack([r1, r2]))
+        passed = (pass_sys, pass_a, jnp.stack([p2_pass, p3]), jnp.stack([r2_pass, r3]))
+        return seed, passed, f["feasible"], after
+
+    def _training_start(self, params, k_seed, k_wp):
+        base = self._composite_start(params, k_seed, k_wp)
+        seed, passed, feasible, after = self._roll_and_pass(params, k_seed)
+        k_use = jax.random.split(jax.random.fold_in(k_seed, 0x5011), 3)[0]
+        use = (jax.random.uniform(k_use) < self.cfg.roll_seed.share) & feasible
+        roll = jax.tree.map(lambda a, b: jnp.where(after, a, b), passed, seed) + (jnp.ones((), bool),)
         return jax.tree.map(lambda a, b: jnp.where(use, a, b), roll, base)
 
 
