@@ -7,9 +7,9 @@ The states: HDSS's inverted goals (the state each inverted HDSS seed's history e
 gate), the roll seeds' gates (``rollseed.roll_flight``'s state at its gate); with
 ``--hdss-thrust LO HI`` also HDSS's goals with another goal thrust range, with ``--roll-arm ARM``
 the gates of a ``screen.py`` arm's roll seeds, and with ``--policy`` the states in which a
-policy, flown stochastically in its run's training env (512 envs x T steps), has just passed an
-inverted gate. From each, the recovery is flown with
-the real dynamics (``dynamics.step``, the episode's vehicle) for 1.5 s by a family of simple
+policy, flown stochastically in the package's env of its run's config (512 envs x T steps; with
+``--arm ARM`` in a ``screen.py`` arm's plug-in env instead), has just passed an inverted gate.
+From each, the recovery is flown with the real dynamics (``dynamics.step``, the episode's vehicle) for 1.5 s by a family of simple
 controllers: full body rate (proportional within 1 rad) turning z_B toward +z_W the shortest
 way (about the body's x axis when exactly inverted, no yaw rate), minimum thrust until
 cos(tilt) exceeds a threshold, then full thrust; thresholds -0.5, -0.25, 0, 0.25, 0.5. A state
@@ -116,10 +116,15 @@ def roll_gates(n, key, arm=None):
     return feasible_only(*jax.jit(jax.vmap(one))(jax.random.split(key, n)), params)
 
 
-def policy_passes(run, num_envs, steps, key):
-    """The states right after each inverted traversal of a policy in its training env."""
+def policy_passes(run, num_envs, steps, key, arm=None):
+    """The states right after each inverted traversal of a policy in the package's env of its
+    run's config, or with ``arm`` in that ``screen.py`` arm's (plug-in) env."""
     sp = rundir.open_policy(run)
-    env = AsterEnv(sp.env_config)
+    if arm is None:
+        env = AsterEnv(sp.env_config)
+    else:
+        from screen import ARMS
+        env = ARMS[arm][1](sp.env_config)
     nets = networks.make_networks(sp.policy.network)
     pol = sp.policy.params
 
@@ -166,6 +171,8 @@ def main(argv) -> int:
     ap.add_argument("--hdss-thrust", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                     help="also HDSS's inverted goals with this goal thrust range (weights)")
     ap.add_argument("--roll-arm", default=None, help="also the roll-seed gates of this screen.py arm's env")
+    ap.add_argument("--arm", default=None, help="fly the --policy runs in this screen.py arm's env (default: "
+                    "the package's env of each run's config, which for a plug-in arm is not its training env)")
     a = ap.parse_args(argv)
     key = jax.random.PRNGKey(a.seed)
     floor = float(EnvConfig().episode.workspace_lo[2])
@@ -177,7 +184,8 @@ def main(argv) -> int:
         if a.roll_arm:
             table(f"roll-seed gates of {a.roll_arm}", *roll_gates(a.n, jax.random.fold_in(key, 1), a.roll_arm), floor)
     for run in a.policy:
-        table(f"{run}: passes in its training env", *policy_passes(run, a.envs, a.steps, jax.random.fold_in(key, 2)))
+        where = f"the env of arm {a.arm}" if a.arm else "the package's env of its config"
+        table(f"{run}: passes in {where}", *policy_passes(run, a.envs, a.steps, jax.random.fold_in(key, 2), a.arm))
     return 0
 
 

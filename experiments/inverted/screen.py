@@ -140,10 +140,11 @@ ARMS = {
     "aster-height-passseed": (ASTER + ["env.obs.height=true"], lambda cfg: plugins.PassSeedEnv(cfg, share=0.6)),
     # H11, the price of a crash after a pass: H10's policies recover from their own pass seeds as
     # often as the shipped policy (pass_eval.py) but not after their own passes, which are dives
-    # (-2.3 m/s at the low gates). A traversal earns up to C + lambda_1 + lambda_2 = 25, a crash
-    # costs r_bound = 10 (Table I): a dive through the gate into the floor nets ~+6 after the
-    # discount, so the dive is a local optimum. Here a crash costs 25 (the stall, as in the
-    # preset, what an immediate crash is worth 2 s later: 25 / 0.995^200)
+    # (v_z p10 -4 m/s at the low gates, thrust 0.1-0.4 weights; the shipped policy's 0.03). A
+    # traversal earns C = 5 to C + lambda_1 + lambda_2 = 25, a crash costs r_bound = 10 (Table I):
+    # a pass followed by a crash within 0.5 s still nets a positive return, a local optimum. Here
+    # a crash costs 25 (and the stall, as in the preset, what an immediate crash is worth 2 s
+    # later: 25 / 0.995^200)
     "aster-height-crash25": (ASTER + ["env.obs.height=true", "env.reward.r_bound=25.0", "env.reward.r_stall=68.127721"],
                              AsterEnv),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
