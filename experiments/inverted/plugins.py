@@ -443,3 +443,28 @@ class HoverStartEnv(AsterEnv):
         use = jax.random.uniform(k_use) < self.hover_share
         start = (sys, a_prev, jnp.stack([p1, p2]), jnp.stack([r1, r2]), jnp.zeros((), bool))
         return jax.tree.map(lambda a, b: jnp.where(use, a, b), start, base)
+
+
+class PullUpRollEnv(LevelRollEnv):
+    """Level roll seeds entered from above, as the protocol's low inverted gates are
+    (``protocol_passes.py --approach``: the policies arrive 0.4-0.85 m above them, descending;
+    the shipped policy then climbs into the gate, +1.4 to +2.2 m/s 0.2 s before it, and rolls in
+    the last 0.2 s; ``roll_profile.py``: ``LevelRollEnv``'s rolls climb into their gate from
+    0.6 m below it). The flight before the roll starts descending at ``vz`` and pulls up: for its
+    ``n_pre`` steps the thrust command is the hover command plus ``boost`` (normalised, drawn per
+    candidate), then ``LevelRollEnv``'s roll with the thrust nearly off in its second half
+    (``second``; the shipped policy passes with 0.03-0.05 weights). ``roll_profile.py
+    aster-height-pullup``: the flights start at the gate's height (-0.12 m) descending at
+    1.0 m/s, climb at +1.7 m/s 0.2 s before the gate and pass it at -0.4 m/s (the shipped
+    policy: -1.3 m/s 0.6 s before, +1.4 at 0.2 s, -0.2 at the gate). Not screened yet."""
+
+    def __init__(self, config=None, track=None, vz=(-1.5, -0.5), n_pre=(20, 40), boost=(0.1, 0.3), z0=(0.8, 2.8),
+                 second=(-1.0, -0.8), **kw):
+        super().__init__(config, track, vz=vz, n_pre=n_pre, z0=z0, second=second, **kw)
+        self.boost = tuple(boost)
+
+    def pre_action(self, params, sys, hover, ctx):
+        return hover.at[0].set(jnp.minimum(hover[0] + ctx, 1.0))
+
+    def pre_context(self, key):
+        return jax.random.uniform(key, (), minval=self.boost[0], maxval=self.boost[1])

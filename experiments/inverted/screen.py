@@ -145,6 +145,9 @@ ARMS = {
     # a pass followed by a crash within 0.5 s still nets a positive return, a local optimum. Here
     # a crash costs 25 (and the stall, as in the preset, what an immediate crash is worth 2 s
     # later: 25 / 0.995^200)
+    # the pull-up (not screened yet): H9's level roll seeds entered from above, descending, as the
+    # protocol's low inverted gates are (protocol_passes.py --approach, roll_profile.py)
+    "aster-height-pullup": (ASTER + ["env.obs.height=true"], lambda cfg: plugins.PullUpRollEnv(cfg, share=0.6)),
     "aster-height-crash25": (ASTER + ["env.obs.height=true", "env.reward.r_bound=25.0", "env.reward.r_stall=68.127721"],
                              AsterEnv),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
