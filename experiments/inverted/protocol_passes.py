@@ -31,12 +31,17 @@ from aster_jax import tracks as tr  # noqa: E402
 from aster_jax.env import AsterEnv  # noqa: E402
 
 
+def protocol(policy, num_tracks, seed):
+    """(the saved policy, the protocol's random tracks, the eval's env config), as ``aster-jax eval``."""
+    saved = report.load_policy(policy)
+    tracks = evaluate.resolve_tracks("random", num_tracks, 10, seed, saved.env_config)
+    return saved, tracks, evaluate.eval_env_config(saved.env_config, 1.0, 1.0, tracks)
+
+
 def protocol_passes(policy, num_tracks=1000, seed=2):
     """(states after the passes, their vehicles, gate heights, the floor) of the inverted gates
     passed from flight on the protocol's ``num_tracks`` random tracks of ``seed``."""
-    saved = report.load_policy(policy)
-    tracks = evaluate.resolve_tracks("random", num_tracks, 10, seed, saved.env_config)
-    cfg = evaluate.eval_env_config(saved.env_config, 1.0, 1.0, tracks)
+    saved, tracks, cfg = protocol(policy, num_tracks, seed)
     env = AsterEnv(cfg, track=tracks[0])
     nets = networks.make_networks(saved.policy.network)
     params = saved.policy.params
@@ -66,9 +71,7 @@ def approach(policy, num_tracks=1000, seed=2, offsets=(-0.8, -0.6, -0.4, -0.2, 0
     ``inverted_from_flight`` passes), from ``evaluate_tracks``' recorded flights: at each time
     offset from the pass, the quadrotor's height above the gate, its vertical speed (central
     difference of the recorded positions) and its tilt; medians, split by the gate's height."""
-    saved = report.load_policy(policy)
-    tracks = evaluate.resolve_tracks("random", num_tracks, 10, seed, saved.env_config)
-    cfg = evaluate.eval_env_config(saved.env_config, 1.0, 1.0, tracks)
+    saved, tracks, cfg = protocol(policy, num_tracks, seed)
     res = evaluate.evaluate_tracks(saved.policy, tracks, cfg, seed=seed, record=True)
     dt = cfg.dt
     rows = []  # (gate height, gap since the upright gate [s], [dz, v_z, tilt] per offset)
