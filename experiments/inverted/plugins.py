@@ -69,11 +69,17 @@ class RetryEnv(AsterEnv):
     ``max_uses`` times; time, stall clock and key chain are fresh). The practice on the
     failing part of the task rises from the ~0.2 transitions per episode that flight
     reaches by itself, and the starts move with the policy (a reverse curriculum whose
-    starts lie on the policy's own states)."""
+    starts lie on the policy's own states).
 
-    def __init__(self, config=None, track=None, p_retry: float = 0.5, max_uses: int = 4):
+    ``through``: the gates after the start that close the attempt; 1 (as screened in
+    retry90) the inverted gate, 2 the gate after it too, so that a crash after the
+    inverted pass (the from-scratch policies' dive, ``protocol_passes.py``) is retried."""
+
+    def __init__(self, config=None, track=None, p_retry: float = 0.5, max_uses: int = 4, through: int = 1):
         super().__init__(config, track)
-        self.p_retry, self.max_uses = float(p_retry), int(max_uses)
+        self.p_retry, self.max_uses, self.through = float(p_retry), int(max_uses), int(through)
+        if self.through < 1:
+            raise ValueError(f"through must be >= 1, got {through}")
 
     def reset(self, rng):
         state = super().reset(rng)
@@ -81,6 +87,8 @@ class RetryEnv(AsterEnv):
         info.update(kept=state.pipeline_state, kept_open=jnp.zeros((), bool),
                     kept_uses=jnp.zeros((), jnp.int32), retried=jnp.zeros((), jnp.float32),
                     attempt_start=jnp.zeros((), bool))
+        if self.through > 1:
+            info.update(kept_since=jnp.zeros((), jnp.int32))
         return state.replace(info=info)
 
     def step(self, state, action):
@@ -92,8 +100,12 @@ class RetryEnv(AsterEnv):
         start = passed & (s0.wp_rot[0][2, 2] > 0.0) & (s0.wp_rot[1][2, 2] < 0.0) & ~done
         kept = _tree_where(start, out.pipeline_state, state.info["kept"])
         uses = jnp.where(start, 0, state.info["kept_uses"])
-        # the attempt is open from its start until the inverted gate is passed
-        open_ = jnp.where(start, True, state.info["kept_open"] & ~(passed & (s0.wp_rot[0][2, 2] < 0.0)))
+        # the attempt is open from its start until the inverted gate (through > 1: the gates after it) is passed
+        if self.through == 1:
+            open_ = jnp.where(start, True, state.info["kept_open"] & ~(passed & (s0.wp_rot[0][2, 2] < 0.0)))
+        else:
+            since = jnp.where(start, 0, state.info["kept_since"] + passed.astype(jnp.int32))
+            open_ = jnp.where(start, True, state.info["kept_open"] & (since < self.through))
         fresh = out.pipeline_state
         draw = jax.random.uniform(jax.random.fold_in(fresh.rng, 0x7E7))
         retry = done & open_ & (uses < self.max_uses) & (draw < self.p_retry)
@@ -103,6 +115,8 @@ class RetryEnv(AsterEnv):
         obs = jnp.where(retry, observe(self.cfg, restored), out.obs)
         info.update(kept=kept, kept_open=open_ & ~(done & ~retry), kept_uses=uses + retry.astype(jnp.int32),
                     retried=retry.astype(jnp.float32), attempt_start=start)
+        if self.through > 1:  # a retry starts the attempt again from its start
+            info.update(kept_since=jnp.where(retry | done, 0, since))
         return out.replace(pipeline_state=ps, obs=obs, info=info)
 
 

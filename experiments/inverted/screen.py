@@ -30,6 +30,10 @@ BASELINE = ["env.obs.frame=heading", "env.episode.waypoint_timeout_s=2.0", "ppo.
 # the package's options of --preset aster (config.PRESETS["aster"]) over the screening baseline
 ASTER = ["env.obs.reveal_distance=1.5", "env.roll_seed.share=0.6", "env.reward.r_stall=27.251088"]
 
+# rsl_rl's batch geometry as the Genesis drone examples run it (H4's rslbatch)
+RSLBATCH = ["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
+            "ppo.network.init_std=1.0", "validation.every=25"]
+
 ARMS = {
     "baseline": ([], AsterEnv),
     # the budget: the baseline's waypoints were still rising at 4e7 (screening_curves.png); the same
@@ -150,6 +154,21 @@ ARMS = {
     "aster-height-pullup": (ASTER + ["env.obs.height=true"], lambda cfg: plugins.PullUpRollEnv(cfg, share=0.6)),
     "aster-height-crash25": (ASTER + ["env.obs.height=true", "env.reward.r_bound=25.0", "env.reward.r_stall=68.127721"],
                              AsterEnv),
+    # H13, the batch again, now that the seeds and the reveal cross the barrier: rslbatch's geometry
+    # (4096 envs x 32 steps, 4 minibatches x 5 epochs, adaptive learning rate at KL 0.01, initial
+    # std 1.0; H4 at 4e7 learned upright flight 3x faster per env-step but stalled at the inverted
+    # gates, before the stall was priced) on H8's env (aster-height) and on H12's (aster-height-pullup)
+    "aster-height-rslbatch": (ASTER + ["env.obs.height=true"] + RSLBATCH, AsterEnv),
+    "aster-height-pullup-rslbatch": (ASTER + ["env.obs.height=true"] + RSLBATCH,
+                                     lambda cfg: plugins.PullUpRollEnv(cfg, share=0.6)),
+    # H14, practice from the policy's own approach: on the protocol the from-scratch policies roll
+    # from level flight 0.4-0.85 m above the low inverted gates and dive through them
+    # (protocol_passes.py --approach), states that no seed starts from. Here (RetryEnv, H3 + H6 of
+    # the issue, now on H8's env with the stall priced) an upright-to-inverted transition that ends
+    # before the gate AFTER the inverted one restarts from its start, the policy's own state just
+    # after the upright gate (p 0.5, each start at most 4 times): the crash after the pass is retried too
+    "aster-height-retry2": (ASTER + ["env.obs.height=true"],
+                            lambda cfg: plugins.RetryEnv(cfg, p_retry=0.5, max_uses=4, through=2)),
     "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
                              "ppo.network.init_std=1.0", "validation.every=25"],
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
