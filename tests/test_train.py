@@ -261,19 +261,24 @@ def test_print_config_stdout_is_pure_json():
     assert C.train_config_from_dict(json.loads(out.stdout)) == want
 
 
-def test_aster_preset_is_the_screened_recipe_on_the_default_batch():
-    """``--preset aster`` is the screening baseline of results/screening.md (the default
-    preset, heading frame, 2 s stall limit, validation every 100 iterations on 100 of the
-    seed-2 tracks) plus the three changes of its best arm, at the paper's budget; the stall
-    price is r_bound / 0.995^200 (by hand: 10 * 2.72511 = 27.2511)."""
+def test_aster_preset_is_the_screened_recipe():
+    """``--preset aster`` is the screening arm aster-height-rslbatch of results/screening.md:
+    the screening baseline (the default preset, heading frame, 2 s stall limit, 100 of the
+    seed-2 tracks for validation), the changes of its best arm (the reveal, the roll seeds,
+    the stall price, the height input) and rsl_rl's batch geometry, at the paper's budget; the
+    stall price is r_bound / 0.995^200 (by hand: 10 * 2.72511 = 27.2511)."""
     got, default = C.preset("aster"), C.preset("default")
     want = C.apply_overrides(default, [
         "env.obs.frame=heading", "env.episode.waypoint_timeout_s=2.0", "validation.every=100",
-        "validation.tracks=100", "validation.seed=2", "env.obs.reveal_distance=1.5", "env.roll_seed.share=0.6",
-        "env.reward.r_stall=27.251088", "ppo.total_env_steps=410000000"])
-    assert got == want and got.ppo.num_envs == 512 and got.ppo.gamma == 0.995
+        "validation.tracks=100", "validation.seed=2", "ppo.total_env_steps=40000000",
+        # screen.py's ASTER, the height input and RSLBATCH, in its order
+        "env.obs.reveal_distance=1.5", "env.roll_seed.share=0.6", "env.reward.r_stall=27.251088",
+        "env.obs.height=true", "ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5",
+        "ppo.desired_kl=0.01", "ppo.network.init_std=1.0", "validation.every=25",
+        "ppo.total_env_steps=410000000"])
+    assert got == want and got.ppo.num_envs == 4096 and got.ppo.unroll_length == 32 and got.ppo.gamma == 0.995
     assert got.env.reward.r_stall == pytest.approx(10.0 / 0.995 ** 200, rel=1e-6)
-    assert got.env.observation_size == 37  # the reveal changes values, not the layout
+    assert got.env.observation_size == 38  # the paper's 37 and the height; the reveal changes values, not the layout
     with pytest.raises(C.ConfigError, match="choose from default, aster, smoke"):
         C.preset("astre")
 

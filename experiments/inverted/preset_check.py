@@ -1,6 +1,7 @@
-"""The package's ``--preset aster`` env against the plug-ins that the screens ran (issue 35):
-``plugins.py`` as it was at f86c96c (before the recipe entered the package) with ``reveal.py``'s
-network-side transform, against ``AsterEnv(preset("aster").env)``: 256 envs x 300 steps of the
+"""The package's ``--preset aster`` env of 2026-12-24 (today ``screen.py``'s arm ``aster``; the
+preset has since added the height input and rsl_rl's batch) against the plug-ins that the screens
+ran (issue 35): ``plugins.py`` as it was at f86c96c (before the recipe entered the package) with
+``reveal.py``'s network-side transform, against ``AsterEnv(arm_config("aster").env)``: 256 envs x 300 steps of the
 same random actions from the same keys, resets (roll seeds, HDSS, hover) included.
 
     .venv/bin/python experiments/inverted/preset_check.py     # max |diff| of obs, reward, done, x_q
@@ -17,7 +18,8 @@ path = Path(tempfile.mkdtemp()) / "old_plugins.py"; path.write_text(old_src)
 spec = importlib.util.spec_from_file_location("old_plugins", path); old_plugins = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(old_plugins)
 from aster_jax import config as C, env as E
-cfg = C.preset("aster").env
+from screen import arm_config
+cfg = arm_config("aster").env
 base = C.apply_overrides(C.preset("default"), ["env.obs.frame=heading", "env.episode.waypoint_timeout_s=2.0"]).env
 old = old_plugins.RollSeedStallCostEnv(base, share=0.6)
 new = E.AsterEnv(cfg)

@@ -104,9 +104,8 @@ def roll_gates(n, key, arm=None):
     cfg = dataclasses.replace(env.roll_seed, share=0.6)
     fly = lambda k: rollseed.roll_flight(k, params, cfg, lo, hi, env.sampler.region_xy)  # noqa: E731
     if arm is not None:
-        from screen import ARMS
-        from aster_jax.config import preset
-        plug = ARMS[arm][1](preset("aster").env)
+        from screen import ARMS, arm_config
+        plug = ARMS[arm][1](arm_config(arm).env)
         fly = lambda k: plug.roll_flight(k, params)  # noqa: E731
 
     def one(k):

@@ -17,16 +17,15 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from screen import ARMS  # noqa: E402
+from screen import ARMS, arm_config  # noqa: E402
 
-from aster_jax import config as C  # noqa: E402
 from aster_jax import rollseed, so3  # noqa: E402
 
 OFFSETS = (-0.4, -0.3, -0.2, -0.1, 0.0)  # the flights reach their gate ~0.5 s after their start
 
 
 def profile(arm, n=2000, seed=0):
-    cfg = C.apply_overrides(C.preset("aster"), [o for o in ARMS[arm][0] if o.startswith("env.")])
+    cfg = arm_config(arm)
     env = ARMS[arm][1](cfg.env)
     params = cfg.env.dynamics_params()
     ep = cfg.env.episode

@@ -27,7 +27,8 @@ from aster_jax.env import AsterEnv  # noqa: E402
 BASELINE = ["env.obs.frame=heading", "env.episode.waypoint_timeout_s=2.0", "ppo.total_env_steps=40000000",
             "validation.every=100", "validation.tracks=100", "validation.seed=2"]
 
-# the package's options of --preset aster (config.PRESETS["aster"]) over the screening baseline
+# the package's options of --preset aster as of 2026-12-24 (config.PRESETS["aster"] since 2026-12-25
+# is arm aster-height-rslbatch: these, the height input and RSLBATCH) over the screening baseline
 ASTER = ["env.obs.reveal_distance=1.5", "env.roll_seed.share=0.6", "env.reward.r_stall=27.251088"]
 
 # rsl_rl's batch geometry as the Genesis drone examples run it (H4's rslbatch)
@@ -175,6 +176,11 @@ ARMS = {
 }
 
 
+def arm_config(arm: str, seed: int = 0, extra=()) -> C.TrainConfig:
+    """The config a new run of ``arm`` starts from (the screening baseline, the arm's overrides)."""
+    return C.apply_overrides(C.preset("default"), BASELINE + ARMS[arm][0] + [f"seed={seed}"] + list(extra))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("arm", choices=sorted(ARMS))
@@ -191,7 +197,7 @@ def main(argv=None) -> int:
         # schedule depends on the budget, so a longer run's first steps are the shorter one's)
         result = train.train(None, resume=out, overrides=args.extra, env=make_env(cfg.env))
     else:
-        cfg = C.apply_overrides(C.preset("default"), BASELINE + overrides + [f"seed={args.seed}"] + args.extra)
+        cfg = arm_config(args.arm, args.seed, args.extra)
         result = train.train(cfg, out, env=make_env(cfg.env))
     print(f"{args.arm} seed {args.seed}: {result.env_steps} env-steps, compile {result.compile_s:.0f} s, "
           f"train {result.train_s:.0f} s, eval {result.eval_s:.0f} s; last: "

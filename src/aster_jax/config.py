@@ -475,14 +475,17 @@ PRESETS: dict[str, dict[str, Any]] = {
                 "ppo.total_env_steps": 120_000_000, "ppo.gamma": 0.995},
     "default-gpu": {"ppo.num_envs": 8192, "ppo.unroll_length": 32, "ppo.num_minibatches": 16, "ppo.num_epochs": 4,
                     "ppo.gamma": 0.995},
-    # the from-scratch recipe of issue 35 (results/screening.md): the default batch, the
-    # heading-frame observation, the inverted gate revealed at 1.5 m, 60 % roll seeds and a
-    # stall priced as an immediate crash (r_bound / 0.995^200), validated as it trains
-    "aster": {"ppo.num_envs": 512, "ppo.unroll_length": 32, "ppo.num_minibatches": 8, "ppo.num_epochs": 2,
+    # the from-scratch recipe of issue 35 (results/screening.md, arm aster-height-rslbatch):
+    # the heading-frame observation with the height above the floor, the inverted gate revealed
+    # at 1.5 m, 60 % roll seeds, a stall priced as an immediate crash (r_bound / 0.995^200), and
+    # rsl_rl's batch geometry (4096 envs x 32 steps, 4 minibatches x 5 epochs, the learning rate
+    # adapted at KL 0.01, initial std 1.0), validated as it trains
+    "aster": {"ppo.num_envs": 4096, "ppo.unroll_length": 32, "ppo.num_minibatches": 4, "ppo.num_epochs": 5,
+              "ppo.desired_kl": 0.01, "ppo.network.init_std": 1.0,
               "ppo.total_env_steps": 410_000_000, "ppo.gamma": 0.995, "env.obs.frame": "heading",
-              "env.obs.reveal_distance": 1.5, "env.episode.waypoint_timeout_s": 2.0, "env.roll_seed.share": 0.6,
-              "env.reward.r_stall": 27.251088, "validation.every": 100, "validation.tracks": 100,
-              "validation.seed": 2},
+              "env.obs.height": True, "env.obs.reveal_distance": 1.5, "env.episode.waypoint_timeout_s": 2.0,
+              "env.roll_seed.share": 0.6, "env.reward.r_stall": 27.251088, "validation.every": 25,
+              "validation.tracks": 100, "validation.seed": 2},
     "smoke": {"ppo.num_envs": 32, "ppo.unroll_length": 16, "ppo.num_minibatches": 4, "ppo.num_epochs": 2,
               "ppo.total_env_steps": 32 * 16 * 6, "iterations_per_call": 2, "checkpoint_every": 1},
 }
