@@ -470,7 +470,8 @@ class PullUpRollEnv(LevelRollEnv):
     (``second``; the shipped policy passes with 0.03-0.05 weights). ``roll_profile.py
     aster-height-pullup``: the flights start at the gate's height (-0.12 m) descending at
     1.0 m/s, climb at +1.7 m/s 0.2 s before the gate and pass it at -0.4 m/s (the shipped
-    policy: -1.3 m/s 0.6 s before, +1.4 at 0.2 s, -0.2 at the gate). Not screened yet."""
+    policy: -1.3 m/s 0.6 s before, +1.4 at 0.2 s, -0.2 at the gate). Screened as H12 (arm
+    ``aster-height-pullup``): within H9's spread at 2e8, its policies still dive; closed."""
 
     def __init__(self, config=None, track=None, vz=(-1.5, -0.5), n_pre=(20, 40), boost=(0.1, 0.3), z0=(0.8, 2.8),
                  second=(-1.0, -0.8), **kw):

@@ -55,12 +55,10 @@ ARMS = {
     "highinv": ([], lambda cfg: plugins.HighInvertedEnv(cfg, lo=1.5, max_drop=0.5)),
     # hypothesis 4, the batch: the rsl_rl / Genesis-example geometry (8x the envs: 8x the attempts
     # per update; 4 minibatches x 5 epochs; adaptive learning rate at KL 0.01; initial std 1.0)
-    "rslbatch": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
-                  "ppo.network.init_std=1.0", "validation.every=25"], AsterEnv),
+    "rslbatch": (RSLBATCH, AsterEnv),
     # rslbatch + a stall costing what an immediate crash costs (present value; plugins.StallCostEnv):
     # rslbatch, like retry90, learned to wait in front of the inverted gates
-    "rslbatch-stallcost": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
-                            "ppo.network.init_std=1.0", "validation.every=25"],
+    "rslbatch-stallcost": (RSLBATCH,
                            lambda cfg: plugins.StallCostEnv(cfg, gamma=0.995)),
     # hypothesis 4, the policy head: rsl_rl's Gaussian (state-independent std from 1.0, actions
     # clipped in the env, deployed as clip(mean)) instead of the tanh-squashed one (rslhead.py);
@@ -150,18 +148,16 @@ ARMS = {
     # a pass followed by a crash within 0.5 s still nets a positive return, a local optimum. Here
     # a crash costs 25 (and the stall, as in the preset, what an immediate crash is worth 2 s
     # later: 25 / 0.995^200)
-    # the pull-up (not screened yet): H9's level roll seeds entered from above, descending, as the
-    # protocol's low inverted gates are (protocol_passes.py --approach, roll_profile.py)
+    # H12, the pull-up: H9's level roll seeds entered from above, descending, as the protocol's low
+    # inverted gates are (protocol_passes.py --approach, roll_profile.py); closed at 2e8
     "aster-height-pullup": (ASTER + ["env.obs.height=true"], lambda cfg: plugins.PullUpRollEnv(cfg, share=0.6)),
     "aster-height-crash25": (ASTER + ["env.obs.height=true", "env.reward.r_bound=25.0", "env.reward.r_stall=68.127721"],
                              AsterEnv),
     # H13, the batch again, now that the seeds and the reveal cross the barrier: rslbatch's geometry
     # (4096 envs x 32 steps, 4 minibatches x 5 epochs, adaptive learning rate at KL 0.01, initial
     # std 1.0; H4 at 4e7 learned upright flight 3x faster per env-step but stalled at the inverted
-    # gates, before the stall was priced) on H8's env (aster-height) and on H12's (aster-height-pullup)
+    # gates, before the stall was priced) on H8's env (aster-height); --preset aster since 2026-12-25
     "aster-height-rslbatch": (ASTER + ["env.obs.height=true"] + RSLBATCH, AsterEnv),
-    "aster-height-pullup-rslbatch": (ASTER + ["env.obs.height=true"] + RSLBATCH,
-                                     lambda cfg: plugins.PullUpRollEnv(cfg, share=0.6)),
     # H14, practice from the policy's own approach: on the protocol the from-scratch policies roll
     # from level flight 0.4-0.85 m above the low inverted gates and dive through them
     # (protocol_passes.py --approach), states that no seed starts from. Here (RetryEnv, H3 + H6 of
@@ -170,8 +166,7 @@ ARMS = {
     # after the upright gate (p 0.5, each start at most 4 times): the crash after the pass is retried too
     "aster-height-retry2": (ASTER + ["env.obs.height=true"],
                             lambda cfg: plugins.RetryEnv(cfg, p_retry=0.5, max_uses=4, through=2)),
-    "rslbatch-rollseed30": (["ppo.num_envs=4096", "ppo.num_minibatches=4", "ppo.num_epochs=5", "ppo.desired_kl=0.01",
-                             "ppo.network.init_std=1.0", "validation.every=25"],
+    "rslbatch-rollseed30": (RSLBATCH,
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
 }
 
