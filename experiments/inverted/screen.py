@@ -167,7 +167,8 @@ ARMS = {
     # H16, the discount: H13's successful tracks end at 8.9 s median, p90 9.8 s, against the 10 s
     # limit (11-15 % of its tracks time out at 2.79e8), and no reward term but the discount asks for
     # speed (progress 0, as in the paper). rsl_rl's gamma 0.99 (the shipped lineage's) instead of
-    # 0.995; the stall priced by the same rule, r_bound / gamma^200 = 74.6
+    # 0.995; the stall priced by the same rule, r_bound / gamma^200 = 74.6. Closed at 1.245e8:
+    # worse than H13 on every count, its upright legs no faster
     "aster-height-rslbatch-g99": (ASTER + ["env.obs.height=true"] + RSLBATCH
                                   + ["ppo.gamma=0.99", "env.reward.r_stall=74.638187"], AsterEnv),
     # H15, which part of H13's geometry carries its gain: H13's learning rate, adapted at KL 0.01
