@@ -93,7 +93,7 @@ def figure(runs, path: Path) -> None:
         axes[1].plot(x, [float(r["eval/waypoints"]) for r in ev], **kw)
         axes[2].plot(x, [float(r["eval/inverted_from_flight_passed"]) for r in ev], **kw)
     for ax, t in zip(axes, ("success (100 validation tracks)", "waypoints passed (of 10)",
-                            "inverted gates passed from flight (of ~40-65 reached)")):
+                            "inverted gates passed from flight (of the 100 tracks; 40-150 reached)")):
         ax.set_title(t, fontsize=10)
         ax.set_xlabel("env-steps")
         ax.grid(alpha=0.3)
