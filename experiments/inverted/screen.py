@@ -173,7 +173,8 @@ ARMS = {
                                   + ["ppo.gamma=0.99", "env.reward.r_stall=74.638187"], AsterEnv),
     # H15, which part of H13's geometry carries its gain: H13's learning rate, adapted at KL 0.01
     # (1e-3 to 2.5e-3 there, against the fixed 3e-4 of the 512-env arms), and its initial std 1.0,
-    # on H9's 512 envs x 32 steps, 8 minibatches x 2 epochs (75-95k env-steps/s here, H13's 45-50k)
+    # on H9's 512 envs x 32 steps, 8 minibatches x 2 epochs (75-95k env-steps/s here, H13's 45-50k).
+    # Ahead of H13 to ~1.2e8 per env-step, behind at 2e8 (46-50 tracks against 64-106)
     "aster-height-kl": (ASTER + ["env.obs.height=true", "ppo.desired_kl=0.01", "ppo.network.init_std=1.0"],
                         AsterEnv),
     "aster-height-retry2": (ASTER + ["env.obs.height=true"],
