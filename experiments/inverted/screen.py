@@ -164,6 +164,8 @@ ARMS = {
     # the issue, now on H8's env with the stall priced) an upright-to-inverted transition that ends
     # before the gate AFTER the inverted one restarts from its start, the policy's own state just
     # after the upright gate (p 0.5, each start at most 4 times): the crash after the pass is retried too
+    "aster-height-retry2": (ASTER + ["env.obs.height=true"],
+                            lambda cfg: plugins.RetryEnv(cfg, p_retry=0.5, max_uses=4, through=2)),
     # H16, the discount: H13's successful tracks end at 8.9 s median, p90 9.8 s, against the 10 s
     # limit (11-15 % of its tracks time out at 2.79e8), and no reward term but the discount asks for
     # speed (progress 0, as in the paper). rsl_rl's gamma 0.99 (the shipped lineage's) instead of
@@ -173,12 +175,10 @@ ARMS = {
                                   + ["ppo.gamma=0.99", "env.reward.r_stall=74.638187"], AsterEnv),
     # H15, which part of H13's geometry carries its gain: H13's learning rate, adapted at KL 0.01
     # (1e-3 to 2.5e-3 there, against the fixed 3e-4 of the 512-env arms), and its initial std 1.0,
-    # on H9's 512 envs x 32 steps, 8 minibatches x 2 epochs (75-95k env-steps/s here, H13's 45-50k).
+    # on H8's 512 envs x 32 steps, 8 minibatches x 2 epochs (88-99k env-steps/s here, H13's 48-50k).
     # Ahead of H13 to ~1.2e8 per env-step, behind at 2e8 (46-50 tracks against 64-106)
     "aster-height-kl": (ASTER + ["env.obs.height=true", "ppo.desired_kl=0.01", "ppo.network.init_std=1.0"],
                         AsterEnv),
-    "aster-height-retry2": (ASTER + ["env.obs.height=true"],
-                            lambda cfg: plugins.RetryEnv(cfg, p_retry=0.5, max_uses=4, through=2)),
     "rslbatch-rollseed30": (RSLBATCH,
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
 }
