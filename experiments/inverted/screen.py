@@ -179,6 +179,10 @@ ARMS = {
     # Ahead of H13 to ~1.2e8 per env-step, behind at 2e8 (46-50 tracks against 64-106)
     "aster-height-kl": (ASTER + ["env.obs.height=true", "ppo.desired_kl=0.01", "ppo.network.init_std=1.0"],
                         AsterEnv),
+    # H17, the envs within the batch: H13 with the paper's 8,192 environments instead of 4,096 (x 32
+    # steps, 4 minibatches x 5 epochs: twice the samples per update, half the updates per env-step).
+    # H15 showed the larger batch carries H13's gain after 1.2e8; this asks whether more of it does
+    "aster-height-rsl8192": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.num_envs=8192"], AsterEnv),
     "rslbatch-rollseed30": (RSLBATCH,
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
 }
