@@ -37,6 +37,13 @@ def policy_action(nets, params, obs, mean, key):
     return jnp.tanh(nets.dist.sample_no_postprocessing(nets.dist_params(params, obs), key))
 
 
+def outcome(m, none):
+    """A step's outcome as an index of NAMES from its metrics: 0 a traversal, 1-4 the crash kinds
+    and the stall, ``none`` (5 or -1) where nothing ended."""
+    return jnp.where(m["traversals"] > 0, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(
+        m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, none)))))
+
+
 def rollout(sp, env, num_envs, steps, mean, key):
     nets = networks.make_networks(sp.policy.network)
     params = sp.policy.params
@@ -48,8 +55,7 @@ def rollout(sp, env, num_envs, steps, mean, key):
         out = jax.vmap(env.step)(st, act)
         m = out.metrics
         trav, done = m["traversals"] > 0, out.done > 0
-        code = jnp.where(trav, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(
-            m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, 5)))))
+        code = outcome(m, 5)
         ended = jnp.isfinite(pend_z) & (trav | done)
         rec = jnp.stack([jnp.where(ended, pend_z, jnp.nan), jnp.where(ended, code, -1.0), pend_first, pend_vz], -1)
         inv = m["inverted_traversals"] > 0

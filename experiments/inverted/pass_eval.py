@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import plugins  # noqa: E402
-from after_gate import BINS, NAMES, policy_action  # noqa: E402
+from after_gate import BINS, NAMES, outcome, policy_action  # noqa: E402
 from recoverable import MARGIN, best_clearance  # noqa: E402
 
 from aster_jax import networks, rundir  # noqa: E402
@@ -50,8 +50,7 @@ def measure(policy, envs=2048, steps=300, stochastic=False, seed=0):
         st, code = c
         out = jax.vmap(env.step)(st, policy_action(nets, params, st.obs, not stochastic, k))
         m = out.metrics
-        now = jnp.where(m["traversals"] > 0, 0, jnp.where(m["crash/quad_ground"] > 0, 1, jnp.where(
-            m["crash/payload_ground"] > 0, 2, jnp.where(m["crash"] > 0, 3, jnp.where(m["stalled"] > 0, 4, -1)))))
+        now = outcome(m, -1)
         open_ = code < 0
         code = jnp.where(open_ & ((now >= 0) | (out.done > 0)), jnp.where(now >= 0, now, 5), code)
         return (out, code), None
