@@ -181,11 +181,12 @@ ARMS = {
                         AsterEnv),
     # H17, the envs within the batch: H13 with the paper's 8,192 environments instead of 4,096 (x 32
     # steps, 4 minibatches x 5 epochs: twice the samples per update, half the updates per env-step).
-    # H15 showed the larger batch carries H13's gain after 1.2e8; this asks whether more of it does
+    # H15 showed the larger batch carries H13's gain after 1.2e8; this asks whether more of it does.
+    # Closed at 2e8: 53 / 7 tracks against H13's 106 / 64, behind from 1.2e8 on
     "aster-height-rsl8192": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.num_envs=8192"], AsterEnv),
     # H18, the other way along H17's axis: H13 with 8 minibatches instead of 4 (x 5 epochs, 4096 envs:
     # the same samples and epochs, twice the updates per env-step, minibatches of 16,384). H17 (half
-    # H13's updates per env-step) fell behind H13 from 1.2e8 on
+    # H13's updates per env-step) fell behind H13 from 1.2e8 on. Closed at 2e8: 16 / 77 tracks
     "aster-height-rslmb8": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.num_minibatches=8"], AsterEnv),
     "rslbatch-rollseed30": (RSLBATCH,
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
