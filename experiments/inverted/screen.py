@@ -176,7 +176,8 @@ ARMS = {
     # H15, which part of H13's geometry carries its gain: H13's learning rate, adapted at KL 0.01
     # (1e-3 to 2.5e-3 there, against the fixed 3e-4 of the 512-env arms), and its initial std 1.0,
     # on H8's 512 envs x 32 steps, 8 minibatches x 2 epochs (88-99k env-steps/s here, H13's 48-50k).
-    # Ahead of H13 to ~1.2e8 per env-step, behind at 2e8 (46-50 tracks against 64-106)
+    # Ahead of H13 to ~1.2e8 per env-step, behind at 2e8 (46-50 tracks against 64-106). Closed at
+    # 4.1e8: 137 / 214 tracks against H13's 405 / 379
     "aster-height-kl": (ASTER + ["env.obs.height=true", "ppo.desired_kl=0.01", "ppo.network.init_std=1.0"],
                         AsterEnv),
     # H17, the envs within the batch: H13 with the paper's 8,192 environments instead of 4,096 (x 32
