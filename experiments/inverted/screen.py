@@ -189,6 +189,12 @@ ARMS = {
     # the same samples and epochs, twice the updates per env-step, minibatches of 16,384). H17 (half
     # H13's updates per env-step) fell behind H13 from 1.2e8 on. Closed at 2e8: 16 / 77 tracks
     "aster-height-rslmb8": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.num_minibatches=8"], AsterEnv),
+    # H19, the noise the policy trains under: H13 without the entropy bonus (ppo.entropy_coef 0 instead
+    # of 1e-3). H13's pre-tanh std stays ~0.34 per action at 4.1e8 (entropy 1.3-1.4 over four actions,
+    # rising again late in seed 1) while its validation plateaus from 3.5e8; the shipped policy ended
+    # its lineage at entropy_coef 0 with a std of ~0.04 (entropy -7.0), and at the training noise
+    # even its mean passes only 58-81 % of the inverted attempts (the noise table)
+    "aster-height-ent0": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.entropy_coef=0.0"], AsterEnv),
     "rslbatch-rollseed30": (RSLBATCH,
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
 }
