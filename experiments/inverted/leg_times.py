@@ -25,12 +25,11 @@ def legs(rows, tracks) -> dict:
     """{kind "U->I": [(seconds, metres, heading change deg), ...]} over the legs flown."""
     out = {}
     for track, row in zip(tracks, rows):
-        inv = np.asarray(track.rot)[:, 2, 2] < 0
-        pos = np.asarray(track.pos)
+        rot, pos = np.asarray(track.rot), np.asarray(track.pos)
+        inv = rot[:, 2, 2] < 0
         t = [float(x) for x in row["gate_time_s"].split() if x != "-"]
         for k in range(1, len(t)):
             kind = ("I" if inv[k - 1] else "U") + "->" + ("I" if inv[k] else "U")
-            rot = np.asarray(track.rot)
             turn = math.degrees(math.acos(float(np.clip(rot[k - 1][:, 0] @ rot[k][:, 0], -1.0, 1.0))))
             out.setdefault(kind, []).append((t[k] - t[k - 1], float(np.linalg.norm(pos[k] - pos[k - 1])), turn))
     return out
