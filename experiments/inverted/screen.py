@@ -193,11 +193,13 @@ ARMS = {
     # of 1e-3). H13's pre-tanh std stays ~0.34 per action at 4.1e8 (entropy 1.3-1.4 over four actions,
     # rising again late in seed 1) while its validation plateaus from 3.5e8; the shipped policy ended
     # its lineage at entropy_coef 0 (its std 0.09 on average over the states it visits, entropy -7.0);
-    # at a std of 0.3 its mean passes 78 % of its inverted attempts, at 0.05 83 % (the noise table)
+    # at a std of 0.3 its mean passes 78 % of its inverted attempts, at 0.05 83 % (the noise table).
+    # Closed at 2e8: 35 / 6 tracks against H13's 106 / 64, behind from ~1.4e8
     "aster-height-ent0": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.entropy_coef=0.0"], AsterEnv),
     # H20, the other way along H19's axis: H13 with four times the entropy bonus (ppo.entropy_coef
     # 4e-3, the issue's ~0.004 of the rsl_rl settings of the paper's group). Without the bonus (H19)
-    # the std fell below H13's from 5e7 on and the validation fell behind from 1.3e8
+    # the std fell below H13's from 5e7 on and the validation fell behind from ~1.4e8. At 1.245e8:
+    # 304 / 112 tracks against H13's 13 / 5 (H13 at 4.1e8: 405 / 379); training on to 2e8 and 4.1e8
     "aster-height-ent4": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.entropy_coef=0.004"], AsterEnv),
     "rslbatch-rollseed30": (RSLBATCH,
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
