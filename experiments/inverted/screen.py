@@ -199,7 +199,8 @@ ARMS = {
     # H20, the other way along H19's axis: H13 with four times the entropy bonus (ppo.entropy_coef
     # 4e-3, the issue's ~0.004 of the rsl_rl settings of the paper's group). Without the bonus (H19)
     # the std fell below H13's from 5e7 on and the validation fell behind from ~1.4e8. At 1.245e8:
-    # 304 / 112 tracks against H13's 13 / 5 (H13 at 4.1e8: 405 / 379); training on to 2e8 and 4.1e8
+    # 304 / 112 tracks against H13's 13 / 5 (H13 at 4.1e8: 405 / 379); at 2e8 613 / 175 (H13 106 / 64);
+    # training on to 4.1e8
     "aster-height-ent4": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.entropy_coef=0.004"], AsterEnv),
     "rslbatch-rollseed30": (RSLBATCH,
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
