@@ -38,20 +38,26 @@ def protocol(policy, num_tracks, seed):
     return saved, tracks, evaluate.eval_env_config(saved.env_config, 1.0, 1.0, tracks)
 
 
-def protocol_passes(policy, num_tracks=1000, seed=2):
-    """(states after the passes, their vehicles, gate heights, the floor) of the inverted gates
-    passed from flight on the protocol's ``num_tracks`` random tracks of ``seed``."""
+def protocol_env(policy, num_tracks, seed):
+    """(the eval's env, the deterministic ``obs -> action``, the reset keys, the steps, the
+    tracks, the env config) of the protocol, for flying it step by step."""
     saved, tracks, cfg = protocol(policy, num_tracks, seed)
-    env = AsterEnv(cfg, track=tracks[0])
     nets = networks.make_networks(saved.policy.network)
     params = saved.policy.params
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(len(tracks)))
     n_steps = max(int(round(t.time_limit_s / cfg.dt)) for t in tracks)
+    return AsterEnv(cfg, track=tracks[0]), lambda obs: nets.deterministic_action(params, obs), keys, n_steps, tracks, cfg
+
+
+def protocol_passes(policy, num_tracks=1000, seed=2):
+    """(states after the passes, their vehicles, gate heights, the floor) of the inverted gates
+    passed from flight on the protocol's ``num_tracks`` random tracks of ``seed``."""
+    env, act, keys, n_steps, tracks, cfg = protocol_env(policy, num_tracks, seed)
 
     def one(c, _):
         st, alive = c
         s0 = st.pipeline_state
-        out = jax.vmap(env.step)(st, nets.deterministic_action(params, st.obs))
+        out = jax.vmap(env.step)(st, act(st.obs))
         keep = alive & (out.metrics["inverted_traversals"] > 0) & (s0.n_traversed > 0) & (out.done <= 0)
         return (out, alive & (out.done <= 0)), (keep, out.pipeline_state.sys, out.pipeline_state.params,
                                                  s0.wp_pos[:, 0, 2])

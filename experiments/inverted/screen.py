@@ -202,6 +202,13 @@ ARMS = {
     # 304 / 112 tracks against H13's 13 / 5 (H13 at 4.1e8: 405 / 379); at 2e8 613 / 175 (H13 106 / 64);
     # training on to 4.1e8
     "aster-height-ent4": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.entropy_coef=0.004"], AsterEnv),
+    # H21, H20's chatter priced: H20's deterministic policy jumps its pitch-rate command by more than
+    # half the range on 55 % of the protocol's steps (command_rate.py; the shipped policy 0 %), which
+    # the paper's smoothness weight (lambda_3 1e-4: 2e-4 for a jump of 2) hardly prices. Here 30x
+    # the weight: H20's chatter (|a_t - a_t-1| ~1.6 a step) then costs ~3 of its return of ~117 a
+    # training episode, the smooth shipped policy's ~0.2
+    "aster-height-ent4-smooth": (ASTER + ["env.obs.height=true"] + RSLBATCH
+                                 + ["ppo.entropy_coef=0.004", "env.reward.lambda_3=0.003"], AsterEnv),
     "rslbatch-rollseed30": (RSLBATCH,
                             lambda cfg: plugins.RollSeedEnv(cfg, share=0.3)),
 }
