@@ -200,7 +200,7 @@ ARMS = {
     # 4e-3, the issue's ~0.004 of the rsl_rl settings of the paper's group). Without the bonus (H19)
     # the std fell below H13's from 5e7 on and the validation fell behind from ~1.4e8. At 1.245e8:
     # 304 / 112 tracks against H13's 13 / 5 (H13 at 4.1e8: 405 / 379); at 2e8 613 / 175 (H13 106 / 64);
-    # training on to 4.1e8
+    # at 4.1e8 734 / 323: the seeds overlap H13's, and its deployed commands chatter (H21)
     "aster-height-ent4": (ASTER + ["env.obs.height=true"] + RSLBATCH + ["ppo.entropy_coef=0.004"], AsterEnv),
     # H21, H20's chatter priced: H20's deterministic policy jumps its pitch-rate command by more than
     # half the range on 55 % of the protocol's steps (command_rate.py; the shipped policy 0 %), which
