@@ -206,7 +206,8 @@ ARMS = {
     # half the range on 55 % of the protocol's steps (command_rate.py; the shipped policy 0 %), which
     # the paper's smoothness weight (lambda_3 1e-4: 2e-4 for a jump of 2) hardly prices. Here 30x
     # the weight: H20's chatter (|a_t - a_t-1| ~1.6 a step) then costs ~3 of its return of ~117 a
-    # training episode, the smooth shipped policy's ~0.2
+    # training episode, the smooth shipped policy's ~0.2. At 1.245e8: 76 / 251 tracks (H20 304 / 112),
+    # pitch-rate jumps on 22-28 % of the steps (H20 50 %): half the chatter, learning within H20's spread
     "aster-height-ent4-smooth": (ASTER + ["env.obs.height=true"] + RSLBATCH
                                  + ["ppo.entropy_coef=0.004", "env.reward.lambda_3=0.003"], AsterEnv),
     "rslbatch-rollseed30": (RSLBATCH,
