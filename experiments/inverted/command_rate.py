@@ -12,7 +12,7 @@ resets), and over the steps flown, per action (normalised, in [-1, 1]):
 
 ``--filter ALPHA [...]``: does the policy need its chatter? Instead, the protocol's success with
 the commands low-passed on the way to the vehicle, ``a = ALPHA pi(o) + (1 - ALPHA) a_prev``
-(``a_prev`` is the observation's entry 33:37, so the policy sees the filtered command it sent, as
+(``a_prev`` is the observation's block ``a_prev``, so the policy sees the filtered command it sent, as
 a flight computer that filters would show it); ALPHA 1 is the policy as trained.
 
 The reward's smoothness term is ``-lambda_3 |a_t - a_{t-1}|`` (Euclidean) with lambda_3 = 1e-4
@@ -28,12 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from action_std import ACTIONS  # noqa: E402
 from protocol_passes import protocol, protocol_env  # noqa: E402
 
-from aster_jax import evaluate  # noqa: E402
+from aster_jax import evaluate, observation  # noqa: E402
 from aster_jax import tracks as tr  # noqa: E402
-
-ACTIONS = ("thrust", "roll rate", "pitch rate", "yaw rate")
 
 
 def commands(policy, num_tracks=200, seed=2) -> tuple[np.ndarray, np.ndarray]:
@@ -69,10 +68,11 @@ def rates(a: np.ndarray, alive: np.ndarray) -> dict:
 def filtered_success(policy, alphas, num_tracks=200, seed=2) -> list[dict]:
     """``evaluate.summarize`` of the protocol flown with the commands low-passed at each ALPHA."""
     saved, tracks, cfg = protocol(policy, num_tracks, seed)
+    i = observation.index(cfg.obs, "a_prev")
     out = []
     for alpha in alphas:
         def fn(obs, alpha=alpha):
-            return alpha * saved.policy(obs) + (1.0 - alpha) * obs[33:37]
+            return alpha * saved.policy(obs) + (1.0 - alpha) * obs[i:i + 4]
         out.append(evaluate.summarize(evaluate.evaluate_tracks(fn, tracks, cfg, seed=seed).metrics))
     return out
 
